@@ -1,0 +1,293 @@
+"""The batched grid engine: B environments x N agents stepped as tensors, with POGEMA 1.4.0's semantics.
+
+State lives on a flat *canvas* per environment: the map surrounded by POGEMA's artificial border
+(``obs_radius`` cells wide; the ring right outside the map is obstacle, the cells beyond it free, as
+POGEMA's ``empty_outside``), padded with obstacles to the largest map of the batch. Positions and
+goals are flat indices into that canvas, so a move is an addition and an observation window a gather.
+
+Besides true positions the engine keeps POGEMA's *agent board* (``Grid.positions``), from which the
+agents channel of the observation is read. POGEMA updates it agent by agent in index order; under
+``soft`` collisions an agent that follows a higher-index agent into its cell is therefore missing from
+the board until it stays still once. We keep that quirk so that observations equal POGEMA's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from .collisions import COLLISION_SYSTEMS
+from .layout import Layout
+
+MOVES = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))  # stay, up, down, left, right: POGEMA's order
+ON_TARGET = ("finish", "nothing", "restart")
+
+LayoutFn = Callable[[int, np.random.Generator], Layout]
+
+
+def _choice(name: str, value: str, valid: Sequence[str]) -> str:
+    if value not in valid:
+        raise ValueError(f"{name}: unknown value {value!r}; valid: {', '.join(valid)}")
+    return value
+
+
+class GridEnv:
+    """B POGEMA environments stepped together.
+
+    ``reset(seed) -> obs, info``; ``step(actions (B, N) long) -> obs, reward, terminated, truncated,
+    info``, all ``(B, N, ...)`` tensors on ``device``. Finished environments are reset inside
+    ``step`` (when ``auto_reset``); ``info["final_obs"]`` then holds their last observation and
+    ``info["episode"]`` their metrics. ``layout_fn(env_index, rng)`` draws the next instance of an
+    environment; without it each environment replays its initial layout.
+    """
+
+    def __init__(
+        self,
+        layouts: Sequence[Layout],
+        *,
+        obs_radius: int = 5,
+        collision_system: str = "priority",
+        on_target: str = "finish",
+        device: str | torch.device = "cpu",
+        auto_reset: bool = True,
+        layout_fn: LayoutFn | None = None,
+        canvas_shape: tuple[int, int] | None = None,
+        num_agents: int | None = None,
+        observation: str = "pogema",
+    ):
+        if not isinstance(obs_radius, int) or obs_radius < 1:
+            raise ValueError(f"obs_radius: must be an integer >= 1, got {obs_radius!r}")
+        if len(layouts) == 0:
+            raise ValueError("layouts: need at least one environment")
+        self.collision_system = _choice("collision_system", collision_system, tuple(COLLISION_SYSTEMS))
+        self.on_target = _choice("on_target", on_target, ON_TARGET)
+        from .observe import OBSERVATIONS  # late import: observers read the engine's state
+
+        self.observation = _choice("observation", observation, tuple(OBSERVATIONS))
+        self._observe = OBSERVATIONS[observation]
+        self._resolve = COLLISION_SYSTEMS[collision_system]
+        self.r = obs_radius
+        self.device = torch.device(device)
+        self.auto_reset = auto_reset
+        self.layout_fn = layout_fn
+        self.layouts = list(layouts)
+
+        self.B = len(layouts)
+        self.N = num_agents or max(lay.num_agents for lay in layouts)
+        self.K = max(lay.goals.shape[1] for lay in layouts)
+        hmax, wmax = canvas_shape or (max(lay.shape[0] for lay in layouts), max(lay.shape[1] for lay in layouts))
+        self.map_shape = (hmax, wmax)
+        self.H, self.W = hmax + 2 * obs_radius, wmax + 2 * obs_radius
+        self.cells = self.H * self.W
+        self.moves = torch.tensor([dr * self.W + dc for dr, dc in MOVES], device=self.device)
+
+        B, N, dev = self.B, self.N, self.device
+        # The board has one extra "sink" cell at the end: masked-out scatters write there.
+        self.obstacles = torch.ones(B, self.cells, device=dev)
+        self.board = torch.zeros(B, self.cells + 1, device=dev)
+        self.pos = torch.zeros(B, N, dtype=torch.long, device=dev)
+        self.goal_seq = torch.zeros(B, N, self.K, dtype=torch.long, device=dev)
+        self.goal_len = torch.ones(B, N, dtype=torch.long, device=dev)
+        self.goal_idx = torch.zeros(B, N, dtype=torch.long, device=dev)
+        self.exists = torch.zeros(B, N, dtype=torch.bool, device=dev)
+        self.active = torch.zeros(B, N, dtype=torch.bool, device=dev)
+        self.max_steps = torch.ones(B, dtype=torch.long, device=dev)
+        self.t = torch.zeros(B, dtype=torch.long, device=dev)
+        # Episode statistics for the metrics (see ``metrics.py``).
+        self.arrival_step = torch.zeros(B, N, dtype=torch.long, device=dev)  # first arrival, 1-based; 0 = none
+        self.arrivals = torch.zeros(B, N, dtype=torch.long, device=dev)
+        self.on_goal_since = torch.zeros(B, N, dtype=torch.long, device=dev)  # 1-based; 0 = not on goal
+        # The initial state of each environment's current episode; resets copy from it.
+        self._init = {}
+        self._rng = np.random.default_rng()
+        self._load(torch.arange(B), self.layouts)
+
+    # -----------------------------------------------------------------------------------------
+    # Layouts -> tensors
+
+    def _load(self, env_ids: torch.Tensor, layouts: Sequence[Layout]) -> None:
+        """Writes layouts into the initial-state buffers of ``env_ids``."""
+        r, W, N, K = self.r, self.W, self.N, self.K
+        n_ids = len(layouts)
+        obst = np.ones((n_ids, self.H, self.W), dtype=np.float32)
+        # Padding agents sit on a cell whose window stays inside the canvas; they never act.
+        pos = np.full((n_ids, N), r * W + r, dtype=np.int64)
+        goals = np.full((n_ids, N, K), r * W + r, dtype=np.int64)
+        glen = np.ones((n_ids, N), dtype=np.int64)
+        exists = np.zeros((n_ids, N), dtype=bool)
+        steps = np.zeros(n_ids, dtype=np.int64)
+        for k, lay in enumerate(layouts):
+            h, w = lay.shape
+            n = lay.num_agents
+            if h > self.map_shape[0] or w > self.map_shape[1]:
+                raise ValueError(f"map: {h}x{w} does not fit this batch's {self.map_shape[0]}x{self.map_shape[1]} canvas")
+            if n > N:
+                raise ValueError(f"num_agents: layout has {n} agents, the batch holds {N}")
+            if lay.goals.shape[1] > K:
+                raise ValueError(f"goals: layout has {lay.goals.shape[1]} goals per agent, the batch holds {K}")
+            # POGEMA's border: free beyond the ring, the ring (distance 1 from the map) obstacle.
+            obst[k, : h + 2 * r, : w + 2 * r] = 0.0
+            obst[k, r - 1, r - 1 : w + r + 1] = 1.0
+            obst[k, h + r, r - 1 : w + r + 1] = 1.0
+            obst[k, r - 1 : h + r + 1, r - 1] = 1.0
+            obst[k, r - 1 : h + r + 1, w + r] = 1.0
+            obst[k, r : h + r, r : w + r] = lay.obstacles
+            pos[k, :n] = (lay.starts[:, 0] + r) * W + lay.starts[:, 1] + r
+            kk = lay.goals.shape[1]
+            goals[k, :n, :kk] = (lay.goals[..., 0] + r) * W + lay.goals[..., 1] + r
+            glen[k, :n] = kk
+            exists[k, :n] = True
+            steps[k] = lay.max_episode_steps
+        dev = self.device
+        ids = env_ids.to(dev)
+        if not self._init:
+            self._init = {
+                "obstacles": self.obstacles.clone(),
+                "pos": self.pos.clone(),
+                "goal_seq": self.goal_seq.clone(),
+                "goal_len": self.goal_len.clone(),
+                "exists": self.exists.clone(),
+                "max_steps": self.max_steps.clone(),
+            }
+        init = self._init
+        init["obstacles"][ids] = torch.from_numpy(obst.reshape(n_ids, -1)).to(dev)
+        init["pos"][ids] = torch.from_numpy(pos).to(dev)
+        init["goal_seq"][ids] = torch.from_numpy(goals).to(dev)
+        init["goal_len"][ids] = torch.from_numpy(glen).to(dev)
+        init["exists"][ids] = torch.from_numpy(exists).to(dev)
+        init["max_steps"][ids] = torch.from_numpy(steps).to(dev)
+
+    def _restore(self, mask: torch.Tensor) -> None:
+        """Puts the environments in ``mask`` (B,) at the start of their (stored) episode."""
+        init = self._init
+        ids = mask.nonzero().squeeze(1)
+        self.obstacles[ids] = init["obstacles"][ids]
+        self.pos[ids] = init["pos"][ids]
+        self.goal_seq[ids] = init["goal_seq"][ids]
+        self.goal_len[ids] = init["goal_len"][ids]
+        self.exists[ids] = init["exists"][ids]
+        self.max_steps[ids] = init["max_steps"][ids]
+        self.active[ids] = init["exists"][ids]
+        self.goal_idx[ids] = 0
+        self.t[ids] = 0
+        self.arrival_step[ids] = 0
+        self.arrivals[ids] = 0
+        self.on_goal_since[ids] = 0
+        board = torch.zeros(len(ids), self.cells + 1, device=self.device)
+        start = torch.where(self.exists[ids], self.pos[ids], self.cells)
+        board.scatter_(1, start, 1.0)
+        board[:, self.cells] = 0.0
+        self.board[ids] = board
+
+    def _new_episodes(self, mask: torch.Tensor) -> None:
+        if self.layout_fn is not None:
+            ids = mask.nonzero().squeeze(1)
+            layouts = [self.layout_fn(int(i), self._rng) for i in ids.tolist()]
+            for i, lay in zip(ids.tolist(), layouts):
+                self.layouts[i] = lay
+            self._load(ids, layouts)
+        self._restore(mask)
+
+    # -----------------------------------------------------------------------------------------
+    # Public API
+
+    @property
+    def goal(self) -> torch.Tensor:
+        """Current goal of each agent, flat canvas index (B, N)."""
+        return self.goal_seq.gather(2, self.goal_idx[..., None]).squeeze(2)
+
+    def rowcol(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Canvas flat index -> (row, col) in map coordinates (without the border)."""
+        return flat // self.W - self.r, flat % self.W - self.r
+
+    def reset(self, seed: int | None = None) -> tuple[torch.Tensor, dict]:
+        self._rng = np.random.default_rng(seed)
+        all_envs = torch.ones(self.B, dtype=torch.bool, device=self.device)
+        if self.layout_fn is not None:
+            self._new_episodes(all_envs)
+        else:
+            self._restore(all_envs)
+        return self.observe(), {"active": self.active.clone()}
+
+    def observe(self) -> torch.Tensor:
+        return self._observe(self)
+
+    def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        if not isinstance(actions, torch.Tensor):
+            actions = torch.as_tensor(np.asarray(actions))
+        if actions.shape != (self.B, self.N):
+            raise ValueError(f"actions: expected shape ({self.B}, {self.N}), got {tuple(actions.shape)}")
+        if actions.dtype.is_floating_point or actions.dtype == torch.bool:
+            raise TypeError(f"actions: expected an integer tensor, got {actions.dtype}")
+        actions = actions.to(self.device, torch.long)
+        lo, hi = int(actions.min()), int(actions.max())
+        if lo < 0 or hi >= len(MOVES):
+            raise ValueError(f"actions: values must be in 0..{len(MOVES) - 1}, got {lo if lo < 0 else hi}")
+        return actions
+
+    def step(self, actions: torch.Tensor):
+        actions = self._check_actions(actions)
+        active = self.active
+        movers = active & (actions != 0)
+        target = self.pos + self.moves[actions]
+        target_is_obstacle = self.obstacles.gather(1, target) > 0
+        moved, late_enter = self._resolve(self.pos, target, movers, active, target_is_obstacle)
+        new_pos = torch.where(moved, target, self.pos)
+        self._write_board(moved, late_enter, new_pos)
+        self.pos = new_pos
+        self.t += 1
+
+        on_goal = self.pos == self.goal
+        arrived = on_goal & active
+        if self.on_target == "nothing":
+            solved = (on_goal | ~self.exists).all(1)
+            reward = (solved[:, None] & self.exists).float()
+            terminated = solved[:, None] & self.exists
+        else:
+            reward = arrived.float()
+            terminated = on_goal & self.exists if self.on_target == "finish" else torch.zeros_like(on_goal)
+        if self.on_target == "finish":
+            # POGEMA hides an agent on its goal: it leaves the board and stops acting.
+            self.active = active & ~arrived
+            self.board.scatter_(1, torch.where(arrived, self.pos, self.cells), 0.0)
+        elif self.on_target == "restart":
+            self.goal_idx = torch.where(arrived, (self.goal_idx + 1) % self.goal_len, self.goal_idx)
+
+        truncated = (self.t >= self.max_steps)[:, None] & self.exists
+        done = truncated.any(1) | (terminated | ~self.exists).all(1)
+        self._record(arrived, on_goal, done)
+        obs = self.observe()
+        info: dict = {"active": self.active, "done": done}
+        if bool(done.any()):
+            from .metrics import episode_metrics
+
+            info["episode"] = episode_metrics(self, done)
+            if self.auto_reset:
+                info["final_obs"] = obs
+                obs = obs.clone()
+                self._new_episodes(done)
+                obs[done] = self.observe()[done]
+                info["active"] = self.active
+        return obs, reward, terminated, truncated, info
+
+    def _write_board(self, moved: torch.Tensor, late_enter: torch.Tensor, new_pos: torch.Tensor) -> None:
+        """POGEMA's board after its index-ordered writes: a mover clears its old cell and marks its new
+        one; a soft-system agent that entered a cell vacated by a higher index is cleared again by that
+        agent's later write; a soft-system agent that stays rewrites its own cell."""
+        sink = self.cells
+        self.board.scatter_(1, torch.where(moved, self.pos, sink), 0.0)
+        self.board.scatter_(1, torch.where(moved & ~late_enter, new_pos, sink), 1.0)
+        self.board.scatter_(1, torch.where(self.active & ~moved, self.pos, sink), 1.0)
+        self.board[:, sink] = 0.0
+
+    def _record(self, arrived: torch.Tensor, on_goal: torch.Tensor, done: torch.Tensor) -> None:
+        first = arrived & (self.arrival_step == 0)
+        self.arrival_step = torch.where(first, self.t[:, None], self.arrival_step)
+        self.arrivals += arrived.long()
+        # Start of the current stay on the goal; like POGEMA's SoC metric, a stay that ends on the
+        # episode's last step still counts.
+        started = on_goal & (self.on_goal_since == 0)
+        since = torch.where(started, self.t[:, None], self.on_goal_since)
+        self.on_goal_since = torch.where(on_goal | done[:, None], since, 0)
