@@ -73,7 +73,8 @@ def run_side_by_side(configs, seed: int):
     ours = env_from_grid_configs(configs, auto_reset=False)
     refs = [pogema.pogema_v0(grid_config=gc) for gc in configs]
     obs, _ = ours.reset()
-    ref_obs = [ref.reset()[0] for ref in refs]
+    for ref in refs:
+        ref.reset()
     r = ours.r
     alive = [True] * len(refs)
     rng = np.random.default_rng(seed)

@@ -1,52 +1,75 @@
 """The three POGEMA collision systems, resolved for a whole batch at once.
 
-Every resolver takes flat cell indices ``pos``/``target`` ``(B, N)`` on the bordered canvas, the
-``movers`` mask (active agents whose action is not "stay"), the ``active`` mask and whether each
-target is an obstacle, and returns ``(moved, late_enter)`` ``(B, N)`` bool: who moves, and who
-entered a cell that a higher-index agent left in the same step. POGEMA writes its agent board in
-index order, so such a cell ends up marked empty there (see ``grid.py``); only ``soft`` allows it.
+A resolver gets a ``Moves`` (flat canvas indices of positions and targets, who moves, the engine's
+occupancy grid) and returns ``(moved, late_enter)`` ``(B, N)`` bool: who moves, and who entered a
+cell that a higher-index agent left in the same step (POGEMA writes its agent board in index order,
+so such a cell ends up marked empty there, see ``grid.py``; only ``soft`` allows it).
 
-The results equal POGEMA 1.4.0's sequential code (``Pogema.move_agents``); ``tests/test_pogema_parity.py``
+All work is O(B * N): conflicts are found through per-cell grids, never by comparing agent pairs.
+The results equal POGEMA 1.4.0's sequential ``Pogema.move_agents``; ``tests/test_pogema_parity.py``
 checks that on random maps.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 
-def _occupant(target: torch.Tensor, pos: torch.Tensor, active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Index of the active agent standing on each agent's target, and whether there is one."""
-    eq = (target[:, :, None] == pos[:, None, :]) & active[:, None, :]  # (B, N, N): j stands on i's target
-    return eq.any(-1), eq.to(torch.uint8).argmax(-1)
+@dataclass
+class Moves:
+    pos: torch.Tensor  # (B, N) long, current cells
+    target: torch.Tensor  # (B, N) long, cells the actions lead to (own cell for "stay")
+    movers: torch.Tensor  # (B, N) bool, active agents whose action is not "stay"
+    active: torch.Tensor  # (B, N) bool
+    target_is_obstacle: torch.Tensor  # (B, N) bool
+    occ: torch.Tensor  # (B, cells + 1) int32, index of the active agent on each cell, -1 if none
+    scratch: torch.Tensor  # (B, cells + 1) int32, all zero; resolvers may use it and must re-zero it
+    sink: int  # a cell index that masked-out scatters write to
+
+    def per_cell_max(self, mask: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """For each agent, the max of ``values`` (>= 1) over the agents in ``mask`` sharing its
+        target; 0 where none does. One scatter and one gather on the scratch grid."""
+        cells = torch.where(mask, self.target, self.sink)
+        self.scratch.scatter_reduce_(1, cells, values.to(self.scratch.dtype), "amax")
+        out = self.scratch.gather(1, self.target)
+        self.scratch.scatter_(1, cells, 0)
+        return out
+
+    def per_cell_count(self, mask: torch.Tensor) -> torch.Tensor:
+        """For each agent, how many agents in ``mask`` share its target."""
+        cells = torch.where(mask, self.target, self.sink)
+        self.scratch.scatter_add_(1, cells, torch.ones_like(cells, dtype=self.scratch.dtype))
+        out = self.scratch.gather(1, self.target)
+        self.scratch.scatter_(1, cells, 0)
+        return out
 
 
-def block_both(pos, target, movers, active, target_is_obstacle):
+def block_both(m: Moves):
     """A move fails if its target is an obstacle, holds an active agent (moving or not), or is the
     target of another active agent. Swaps, following and vertex conflicts all leave agents in place."""
-    occupied, _ = _occupant(target, pos, active)
-    n = pos.shape[1]
-    others = ~torch.eye(n, dtype=torch.bool, device=pos.device)
-    contested = ((target[:, :, None] == target[:, None, :]) & active[:, None, :] & others).any(-1)
-    moved = movers & ~target_is_obstacle & ~occupied & ~contested
+    occupied = m.occ.gather(1, m.target) >= 0
+    contested = m.per_cell_count(m.active) > 1
+    moved = m.movers & ~m.target_is_obstacle & ~occupied & ~contested
     return moved, torch.zeros_like(moved)
 
 
-def priority(pos, target, movers, active, target_is_obstacle):
+def priority(m: Moves):
     """Agents move one after another in index order; a move into an obstacle or a cell held at that
-    moment fails. Inherently sequential over agents, vectorised over the batch."""
-    cur = pos.clone()
-    moved = torch.zeros_like(movers)
-    for i in range(pos.shape[1]):
-        t = target[:, i]
-        held = ((cur == t[:, None]) & active).any(-1)
-        m = movers[:, i] & ~target_is_obstacle[:, i] & ~held
-        cur[:, i] = torch.where(m, t, cur[:, i])
-        moved[:, i] = m
+    moment fails. Sequential over agents, vectorised over the batch."""
+    occ = m.occ.clone()
+    moved = torch.zeros_like(m.movers)
+    for i in range(m.pos.shape[1]):
+        t = m.target[:, i : i + 1]
+        ok = m.movers[:, i : i + 1] & ~m.target_is_obstacle[:, i : i + 1] & (occ.gather(1, t) < 0)
+        occ.scatter_(1, torch.where(ok, m.pos[:, i : i + 1], m.sink), -1)
+        occ.scatter_(1, torch.where(ok, t, m.sink), i)
+        moved[:, i : i + 1] = ok
     return moved, torch.zeros_like(moved)
 
 
-def soft(pos, target, movers, active, target_is_obstacle):
+def soft(m: Moves):
     """POGEMA's soft system: swaps are reverted, then vertex conflicts with a cascade.
 
     POGEMA reverts agents one by one (highest index first, recursively). Its outcome is this fixed
@@ -55,24 +78,24 @@ def soft(pos, target, movers, active, target_is_obstacle):
     fails too. Failures spread along chains of followers until nothing changes; cycles of three or
     more agents whose members all win their cells rotate.
     """
-    n = pos.shape[1]
-    has_occ, occ = _occupant(target, pos, active)
-    occ_moves = movers.gather(1, occ) & has_occ
-    swap = occ_moves & (target.gather(1, occ) == pos)
-    lower = torch.ones(n, n, dtype=torch.bool, device=pos.device).tril(-1)  # [i, j]: j < i
-    outranked = ((target[:, :, None] == target[:, None, :]) & movers[:, None, :] & lower).any(-1)
-    fail = movers & (target_is_obstacle | swap | outranked)
-    follows = movers & has_occ  # its success depends on its target's occupant moving away
-    blocked_by_stayer = follows & ~occ_moves
-    fail = fail | blocked_by_stayer
+    n = m.pos.shape[1]
+    index = torch.arange(n, device=m.pos.device).expand_as(m.pos)
+    occ = m.occ.gather(1, m.target).long()  # (B, N): occupant of the target, -1 if none
+    has_occ = occ >= 0
+    occ0 = occ.clamp(min=0)
+    occ_moves = m.movers.gather(1, occ0) & has_occ
+    swap = occ_moves & (m.target.gather(1, occ0) == m.pos)
+    lowest = n - m.per_cell_max(m.movers, n - index)  # lowest mover index per target cell
+    fail = m.movers & (m.target_is_obstacle | swap | (lowest < index))
+    follows = m.movers & has_occ  # succeeds only if the occupant moves away
+    fail = fail | (follows & ~occ_moves)
     for _ in range(n):
-        new_fail = fail | (follows & fail.gather(1, occ))
+        new_fail = fail | (follows & fail.gather(1, occ0))
         if torch.equal(new_fail, fail):
             break
         fail = new_fail
-    moved = movers & ~fail
-    index = torch.arange(n, device=pos.device)
-    late_enter = moved & has_occ & (occ > index)
+    moved = m.movers & ~fail
+    late_enter = moved & (occ > index)
     return moved, late_enter
 
 

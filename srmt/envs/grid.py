@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from .collisions import COLLISION_SYSTEMS
+from .collisions import COLLISION_SYSTEMS, Moves
 from .layout import Layout
 
 MOVES = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))  # stay, up, down, left, right: POGEMA's order
@@ -84,9 +84,16 @@ class GridEnv:
         self.moves = torch.tensor([dr * self.W + dc for dr, dc in MOVES], device=self.device)
 
         B, N, dev = self.B, self.N, self.device
-        # The board has one extra "sink" cell at the end: masked-out scatters write there.
-        self.obstacles = torch.ones(B, self.cells, device=dev)
-        self.board = torch.zeros(B, self.cells + 1, device=dev)
+        # Obstacles and POGEMA's agent board side by side, so one gather reads both windows. Each
+        # plane has one extra "sink" cell at the end: masked-out scatters write there; it stays 0.
+        self.planes = torch.zeros(B, 2, self.cells + 1, device=dev)
+        self.obstacles = self.planes[:, 0]
+        self.obstacles[:, : self.cells] = 1.0
+        self.board = self.planes[:, 1]
+        # Who stands where (active agents only), for O(B*N) conflict checks; and a zeroed scratch grid.
+        self.occ = torch.full((B, self.cells + 1), -1, dtype=torch.int32, device=dev)
+        self._scratch = torch.zeros(B, self.cells + 1, dtype=torch.int32, device=dev)
+        self._index = torch.arange(self.N, dtype=torch.int32, device=dev).expand(B, self.N)
         self.pos = torch.zeros(B, N, dtype=torch.long, device=dev)
         self.goal_seq = torch.zeros(B, N, self.K, dtype=torch.long, device=dev)
         self.goal_len = torch.ones(B, N, dtype=torch.long, device=dev)
@@ -122,7 +129,8 @@ class GridEnv:
             h, w = lay.shape
             n = lay.num_agents
             if h > self.map_shape[0] or w > self.map_shape[1]:
-                raise ValueError(f"map: {h}x{w} does not fit this batch's {self.map_shape[0]}x{self.map_shape[1]} canvas")
+                hm, wm = self.map_shape
+                raise ValueError(f"map: {h}x{w} does not fit this batch's {hm}x{wm} canvas")
             if n > N:
                 raise ValueError(f"num_agents: layout has {n} agents, the batch holds {N}")
             if lay.goals.shape[1] > K:
@@ -152,7 +160,7 @@ class GridEnv:
                 "max_steps": self.max_steps.clone(),
             }
         init = self._init
-        init["obstacles"][ids] = torch.from_numpy(obst.reshape(n_ids, -1)).to(dev)
+        init["obstacles"][ids, : self.cells] = torch.from_numpy(obst.reshape(n_ids, -1)).to(dev)
         init["pos"][ids] = torch.from_numpy(pos).to(dev)
         init["goal_seq"][ids] = torch.from_numpy(goals).to(dev)
         init["goal_len"][ids] = torch.from_numpy(glen).to(dev)
@@ -180,6 +188,9 @@ class GridEnv:
         board.scatter_(1, start, 1.0)
         board[:, self.cells] = 0.0
         self.board[ids] = board
+        occ = torch.full((len(ids), self.cells + 1), -1, dtype=torch.int32, device=self.device)
+        occ.scatter_(1, start, self._index[: len(ids)])
+        self.occ[ids] = occ
 
     def _new_episodes(self, mask: torch.Tensor) -> None:
         if self.layout_fn is not None:
@@ -233,9 +244,12 @@ class GridEnv:
         movers = active & (actions != 0)
         target = self.pos + self.moves[actions]
         target_is_obstacle = self.obstacles.gather(1, target) > 0
-        moved, late_enter = self._resolve(self.pos, target, movers, active, target_is_obstacle)
+        moves = Moves(self.pos, target, movers, active, target_is_obstacle, self.occ, self._scratch, self.cells)
+        moved, late_enter = self._resolve(moves)
         new_pos = torch.where(moved, target, self.pos)
         self._write_board(moved, late_enter, new_pos)
+        self.occ.scatter_(1, torch.where(moved, self.pos, self.cells), -1)
+        self.occ.scatter_(1, torch.where(moved, new_pos, self.cells), self._index)
         self.pos = new_pos
         self.t += 1
 
@@ -251,7 +265,9 @@ class GridEnv:
         if self.on_target == "finish":
             # POGEMA hides an agent on its goal: it leaves the board and stops acting.
             self.active = active & ~arrived
-            self.board.scatter_(1, torch.where(arrived, self.pos, self.cells), 0.0)
+            hidden = torch.where(arrived, self.pos, self.cells)
+            self.board.scatter_(1, hidden, 0.0)
+            self.occ.scatter_(1, hidden, -1)
         elif self.on_target == "restart":
             self.goal_idx = torch.where(arrived, (self.goal_idx + 1) % self.goal_len, self.goal_idx)
 

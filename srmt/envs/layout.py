@@ -168,7 +168,8 @@ def validate_layout(layout: Layout) -> None:
         comp = labels[starts[i, 0], starts[i, 1]]
         for r, c in goals[i]:
             if labels[r, c] != comp:
-                raise ValueError(f"goals: goal ({r}, {c}) of agent {i} is unreachable from its start {tuple(starts[i])}")
+                start = tuple(int(v) for v in starts[i])
+                raise ValueError(f"goals: goal ({r}, {c}) of agent {i} is unreachable from its start {start}")
 
 
 # ---------------------------------------------------------------------------------------------

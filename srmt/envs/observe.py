@@ -35,11 +35,14 @@ def goal_marker(env) -> torch.Tensor:
 
 def pogema_observation(env) -> torch.Tensor:
     """POGEMA's default observation: obstacles, agents (POGEMA's board), own goal marker."""
-    S = 2 * env.r + 1
-    obs = torch.stack(
-        [gather_windows(env, env.obstacles, env.pos), gather_windows(env, env.board, env.pos), goal_marker(env)],
-        dim=2,
-    )  # (B, N, 3, S*S)
+    S, plane = 2 * env.r + 1, env.cells + 1
+    off = window_offsets(env)
+    # One gather for all three channels: obstacles, board, and the board's (zero) sink for channel 2.
+    off3 = torch.stack([off, off + plane, off])  # (3, S*S)
+    idx = env.pos[:, :, None, None] + off3  # (B, N, 3, S*S)
+    idx[:, :, 2] = plane + env.cells
+    obs = env.planes.reshape(env.B, -1).gather(1, idx.reshape(env.B, -1)).reshape(env.B, env.N, 3, S * S)
+    obs[:, :, 2] = goal_marker(env)
     return obs.reshape(env.B, env.N, 3, S, S)
 
 

@@ -1,0 +1,116 @@
+"""Benchmarks (not tests): ``srmt bench env`` steps our engine and the real pogema on the same
+configurations and prints agent-steps per second for both and their ratio."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .envs import GridEnv, make_layout, random_obstacles, random_starts_goals
+from .envs.layout import lifelong_goal_sequences
+from .envs.maps import bottleneck_layout
+
+
+@dataclass(frozen=True)
+class EnvBenchConfig:
+    name: str
+    collision_system: str
+    on_target: str
+    obs_radius: int
+    batch: int  # our side's number of environments
+
+
+ENV_BENCHES = (
+    EnvBenchConfig("bottleneck-L20 (2 agents, r=2, block_both, finish)", "block_both", "finish", 2, 1024),
+    EnvBenchConfig("random-32x32-d0.3 (64 agents, r=5, soft, restart)", "soft", "restart", 5, 64),
+)
+
+
+def _layout(cfg: EnvBenchConfig, seed: int, steps: int):
+    if cfg.on_target == "finish":
+        return bottleneck_layout(20, seed, max_episode_steps=steps)
+    obstacles = random_obstacles(32, 32, 0.3, seed)
+    starts, goals = random_starts_goals(obstacles, 64, seed)
+    return make_layout(obstacles, starts, lifelong_goal_sequences(obstacles, goals, seed, steps + 1), steps)
+
+
+def _pogema_config(cfg: EnvBenchConfig, layout, seed: int):
+    from pogema import GridConfig
+
+    goals = layout.goals[:, 0].tolist() if cfg.on_target != "restart" else None
+    kwargs = dict(agents_xy=layout.starts.tolist(), targets_xy=goals) if goals else dict(num_agents=64)
+    return GridConfig(
+        map=layout.obstacles.astype(int).tolist(),
+        obs_radius=cfg.obs_radius,
+        collision_system=cfg.collision_system,
+        on_target=cfg.on_target,
+        max_episode_steps=layout.max_episode_steps,
+        seed=seed,
+        **kwargs,
+    )
+
+
+def bench_ours(cfg: EnvBenchConfig, seconds: float, device: str = "cpu", steps: int = 128) -> float:
+    env = GridEnv(
+        [_layout(cfg, seed, steps) for seed in range(cfg.batch)],
+        obs_radius=cfg.obs_radius,
+        collision_system=cfg.collision_system,
+        on_target=cfg.on_target,
+        device=device,
+    )
+    env.reset()
+    gen = torch.Generator(device=device).manual_seed(0)
+    for _ in range(5):  # warm-up
+        env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=device))
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=device))
+        n += 1
+    if device != "cpu":
+        torch.cuda.synchronize()
+    return n * env.B * env.N / (time.perf_counter() - start)
+
+
+def bench_pogema(cfg: EnvBenchConfig, seconds: float, steps: int = 128) -> float | None:
+    try:
+        from pogema import pogema_v0
+    except ImportError:
+        return None
+    layout = _layout(cfg, 0, steps)
+    env = pogema_v0(grid_config=_pogema_config(cfg, layout, 0))
+    env.reset()
+    rng = np.random.default_rng(0)
+    n_agents = layout.num_agents
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        _, _, term, trunc, _ = env.step(rng.integers(0, 5, size=n_agents).tolist())
+        n += 1
+        if all(term) or all(trunc):
+            env.reset()
+    return n * n_agents / (time.perf_counter() - start)
+
+
+def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = False) -> list[dict]:
+    results = []
+    for cfg in ENV_BENCHES:
+        ours = bench_ours(cfg, seconds, device)
+        ref = bench_pogema(cfg, seconds)
+        row = {
+            "config": cfg.name,
+            "batch": cfg.batch,
+            "srmt_agent_steps_per_s": round(ours),
+            "pogema_agent_steps_per_s": None if ref is None else round(ref),
+            "ratio": None if ref is None else round(ours / ref, 1),
+        }
+        results.append(row)
+        if not as_json:
+            ref_s = "pogema not installed" if ref is None else f"pogema {ref:>12,.0f}   ratio {ours / ref:6.1f}x"
+            print(f"{cfg.name:<55} srmt(B={cfg.batch}) {ours:>12,.0f}   {ref_s}", flush=True)
+    if as_json:
+        info = {"bench": "env", "device": device, "torch_threads": torch.get_num_threads()}
+        print(json.dumps({**info, "results": results}))
+    return results

@@ -1,0 +1,39 @@
+"""The ``srmt`` command line: ``srmt bench env`` (more subcommands arrive with their issues)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import run_env_bench
+
+    if args.what == "env":
+        run_env_bench(seconds=args.seconds, device=args.device, as_json=args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
+    bench.add_argument("what", choices=["env"], help="what to benchmark")
+    bench.add_argument("--seconds", type=float, default=3.0, help="measuring time per configuration and side")
+    bench.add_argument("--device", default="cpu", help="torch device for our side")
+    bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    bench.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, FileNotFoundError) as err:
+        print(f"srmt: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
