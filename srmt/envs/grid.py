@@ -20,6 +20,9 @@ import torch
 
 from .collisions import COLLISION_SYSTEMS, Moves
 from .layout import Layout
+from .paths import PathFields
+from .rewards import NEEDS_PATHS as REWARD_NEEDS_PATHS
+from .rewards import REWARDS, RewardInputs
 
 MOVES = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))  # stay, up, down, left, right: POGEMA's order
 ON_TARGET = ("finish", "nothing", "restart")
@@ -56,6 +59,7 @@ class GridEnv:
         canvas_shape: tuple[int, int] | None = None,
         num_agents: int | None = None,
         observation: str = "pogema",
+        reward: str = "env",
     ):
         if not isinstance(obs_radius, int) or obs_radius < 1:
             raise ValueError(f"obs_radius: must be an integer >= 1, got {obs_radius!r}")
@@ -63,10 +67,12 @@ class GridEnv:
             raise ValueError("layouts: need at least one environment")
         self.collision_system = _choice("collision_system", collision_system, tuple(COLLISION_SYSTEMS))
         self.on_target = _choice("on_target", on_target, ON_TARGET)
-        from .observe import OBSERVATIONS  # late import: observers read the engine's state
+        from .observe import NEEDS_PATHS, OBSERVATIONS  # late import: observers read the engine's state
 
         self.observation = _choice("observation", observation, tuple(OBSERVATIONS))
         self._observe = OBSERVATIONS[observation]
+        self.reward = _choice("reward", reward, tuple(REWARDS))
+        self._reward = REWARDS[reward]
         self._resolve = COLLISION_SYSTEMS[collision_system]
         self.r = obs_radius
         self.device = torch.device(device)
@@ -109,7 +115,10 @@ class GridEnv:
         # The initial state of each environment's current episode; resets copy from it.
         self._init = {}
         self._rng = np.random.default_rng()
+        self.map_keys = [0] * B  # identifies each environment's map, for the path cache
         self._load(torch.arange(B), self.layouts)
+        needs_paths = observation in NEEDS_PATHS or reward in REWARD_NEEDS_PATHS
+        self.paths: PathFields | None = PathFields(self) if needs_paths else None
 
     # -----------------------------------------------------------------------------------------
     # Layouts -> tensors
@@ -148,6 +157,7 @@ class GridEnv:
             glen[k, :n] = kk
             exists[k, :n] = True
             steps[k] = lay.max_episode_steps
+            self.map_keys[int(env_ids[k])] = hash((lay.shape, lay.obstacles.tobytes()))
         dev = self.device
         ids = env_ids.to(dev)
         if not self._init:
@@ -191,6 +201,9 @@ class GridEnv:
         occ = torch.full((len(ids), self.cells + 1), -1, dtype=torch.int32, device=self.device)
         occ.scatter_(1, start, self._index[: len(ids)])
         self.occ[ids] = occ
+        if self.paths is not None:
+            b, n = self.exists[ids].nonzero(as_tuple=True)
+            self.paths.refresh(ids[b], n)
 
     def _new_episodes(self, mask: torch.Tensor) -> None:
         if self.layout_fn is not None:
@@ -244,6 +257,7 @@ class GridEnv:
         movers = active & (actions != 0)
         target = self.pos + self.moves[actions]
         target_is_obstacle = self.obstacles.gather(1, target) > 0
+        on_path = self.paths.step_target(self.pos) if self.paths is not None else None
         moves = Moves(self.pos, target, movers, active, target_is_obstacle, self.occ, self._scratch, self.cells)
         moved, late_enter = self._resolve(moves)
         new_pos = torch.where(moved, target, self.pos)
@@ -257,11 +271,13 @@ class GridEnv:
         arrived = on_goal & active
         if self.on_target == "nothing":
             solved = (on_goal | ~self.exists).all(1)
-            reward = (solved[:, None] & self.exists).float()
+            env_reward = (solved[:, None] & self.exists).float()
             terminated = solved[:, None] & self.exists
         else:
-            reward = arrived.float()
+            env_reward = arrived.float()
             terminated = on_goal & self.exists if self.on_target == "finish" else torch.zeros_like(on_goal)
+        along = moved & (new_pos == on_path) if on_path is not None else torch.zeros_like(moved)
+        reward = self._reward(RewardInputs(env_reward, along, actions != 0, active))
         if self.on_target == "finish":
             # POGEMA hides an agent on its goal: it leaves the board and stops acting.
             self.active = active & ~arrived
@@ -270,6 +286,8 @@ class GridEnv:
             self.occ.scatter_(1, hidden, -1)
         elif self.on_target == "restart":
             self.goal_idx = torch.where(arrived, (self.goal_idx + 1) % self.goal_len, self.goal_idx)
+            if self.paths is not None:
+                self.paths.refresh(*arrived.nonzero(as_tuple=True))
 
         truncated = (self.t >= self.max_steps)[:, None] & self.exists
         done = truncated.any(1) | (terminated | ~self.exists).all(1)

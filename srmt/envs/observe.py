@@ -47,3 +47,61 @@ def pogema_observation(env) -> torch.Tensor:
 
 
 OBSERVATIONS: dict[str, Callable] = {"pogema": pogema_observation}
+
+
+def path_marker(env) -> torch.Tensor:
+    """(B, N, S*S): 1 on the cells of each agent's shortest path to its goal inside its window, from
+    its own cell up to where the path first leaves the window (a path that re-enters later is not
+    followed back in)."""
+    r, S, W = env.r, 2 * env.r + 1, env.W
+    pos = env.pos
+    prow, pcol = pos // W, pos % W
+    out = torch.zeros(env.B, env.N, S * S, device=env.device)
+    out.scatter_(2, torch.full_like(pos, (S * S) // 2)[..., None], 1.0)
+    cur, live = pos, torch.ones_like(pos, dtype=torch.bool)
+    for _ in range(S * S - 1):
+        nxt = env.paths.step_target(cur)
+        dr, dc = nxt // W - prow, nxt % W - pcol
+        live = live & (nxt != cur) & (dr.abs() <= r) & (dc.abs() <= r)
+        if not bool(live.any()):
+            break
+        slot = torch.where(live, (dr + r) * S + dc + r, (S * S) // 2)
+        out.scatter_(2, slot[..., None], 1.0)
+        cur = torch.where(live, nxt, cur)
+    return out
+
+
+def srmt_observation(env) -> torch.Tensor:
+    """The SRMT reference's observation (SPEC section 4), three channels:
+
+    1. obstacles -1, free 0, +1 on the agent's shortest path to its own goal (own cell included);
+    2. 1 on every cell holding an agent (POGEMA's board, the agent itself at the centre);
+    3. 1 on the goal cells of all other agents of the environment (the own goal shows only as the
+       path's end).
+    """
+    S = 2 * env.r + 1
+    goals = torch.where(env.exists, env.goal, env.cells)
+    goal_plane = torch.zeros(env.B, env.cells + 1, device=env.device).scatter_add_(
+        1, goals, torch.ones_like(goals, dtype=torch.float32)
+    )
+    goal_plane[:, env.cells] = 0.0
+    others = gather_windows(env, goal_plane, env.pos) - goal_marker(env) * inside_window(env, env.goal)[..., None]
+    obs = torch.stack(
+        [
+            path_marker(env) - gather_windows(env, env.obstacles, env.pos),
+            gather_windows(env, env.board, env.pos),
+            others.clamp(0.0, 1.0),
+        ],
+        dim=2,
+    )  # (B, N, 3, S*S)
+    return obs.reshape(env.B, env.N, 3, S, S)
+
+
+def inside_window(env, cells: torch.Tensor) -> torch.Tensor:
+    """Whether ``cells`` (B, N) lie inside each agent's window."""
+    W, r = env.W, env.r
+    return ((cells // W - env.pos // W).abs() <= r) & ((cells % W - env.pos % W).abs() <= r)
+
+
+OBSERVATIONS["srmt"] = srmt_observation
+NEEDS_PATHS = {"srmt"}

@@ -1,0 +1,106 @@
+"""The Bottleneck task's map sets and environments (SPEC section 3).
+
+- ``bottleneck-train``: 16 maps, L in {3, 4, 5, 6, 7, 8, 12, 16, 17, 18, 20, 21, 22, 23, 24, 27},
+  episode limit 512.
+- ``bottleneck-test``: 58 maps, L = 3..50 and 100, 200, ..., 1000; limit 2L + 100; seeds 0..9.
+
+Training environments draw a fresh instance (start/goal seed) at every episode by default; the
+reference fixed one instance per map per environment at construction (``instances="fixed"``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .grid import GridEnv
+from .maps import bottleneck_layout
+
+TRAIN_LENGTHS = (3, 4, 5, 6, 7, 8, 12, 16, 17, 18, 20, 21, 22, 23, 24, 27)
+TEST_LENGTHS = tuple(range(3, 51)) + tuple(range(100, 1001, 100))
+TEST_SEEDS = tuple(range(10))
+TRAIN_EPISODE_STEPS = 512
+
+
+def test_episode_steps(length: int) -> int:
+    return 2 * length + 100
+
+
+@dataclass(frozen=True)
+class MapSet:
+    name: str
+    lengths: tuple[int, ...]
+    seeds: tuple[int, ...]
+
+    def episode_steps(self, length: int) -> int:
+        return TRAIN_EPISODE_STEPS if self.name == "bottleneck-train" else test_episode_steps(length)
+
+
+MAP_SETS = {
+    "bottleneck-train": MapSet("bottleneck-train", TRAIN_LENGTHS, TEST_SEEDS),
+    "bottleneck-test": MapSet("bottleneck-test", TEST_LENGTHS, TEST_SEEDS),
+}
+INSTANCES = ("fresh", "fixed")
+ENGINE_SETTINGS = dict(collision_system="block_both", on_target="finish", obs_radius=2)
+
+
+def map_set(name: str) -> MapSet:
+    if name not in MAP_SETS:
+        raise ValueError(f"map set: unknown name {name!r}; valid: {', '.join(MAP_SETS)}")
+    return MAP_SETS[name]
+
+
+def bottleneck_train_env(
+    num_envs: int = 16,
+    *,
+    reward: str = "sparse",
+    observation: str = "srmt",
+    instances: str = "fresh",
+    seed: int = 0,
+    lengths: Sequence[int] = TRAIN_LENGTHS,
+    episode_steps: int = TRAIN_EPISODE_STEPS,
+    device: str | torch.device = "cpu",
+) -> GridEnv:
+    """Training environments: env b runs map ``lengths[b % len(lengths)]``."""
+    if instances not in INSTANCES:
+        raise ValueError(f"instances: unknown value {instances!r}; valid: {', '.join(INSTANCES)}")
+    if num_envs < 1:
+        raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
+    slot_length = [lengths[b % len(lengths)] for b in range(num_envs)]
+    first_seeds = np.random.default_rng(seed).integers(0, 2**31, size=num_envs)
+    layouts = [bottleneck_layout(L, int(s), episode_steps) for L, s in zip(slot_length, first_seeds)]
+
+    def fresh(b: int, rng: np.random.Generator):
+        return bottleneck_layout(slot_length[b], int(rng.integers(0, 2**31)), episode_steps)
+
+    return GridEnv(
+        layouts,
+        layout_fn=fresh if instances == "fresh" else None,
+        reward=reward,
+        observation=observation,
+        device=device,
+        **ENGINE_SETTINGS,
+    )
+
+
+def bottleneck_eval_env(
+    lengths: Sequence[int],
+    seeds: Sequence[int] = TEST_SEEDS,
+    *,
+    episode_steps=test_episode_steps,
+    observation: str = "srmt",
+    reward: str = "sparse",
+    device: str | torch.device = "cpu",
+) -> tuple[GridEnv, list[tuple[int, int]]]:
+    """One environment per (length, seed), each run once (no auto-reset). Returns the engine and the
+    (length, seed) of each environment."""
+    for L in lengths:
+        if not isinstance(L, (int, np.integer)) or L < 1:
+            raise ValueError(f"length: the corridor length must be an integer >= 1, got {L!r}")
+    cases = [(int(L), int(s)) for L in lengths for s in seeds]
+    layouts = [bottleneck_layout(L, s, episode_steps(L)) for L, s in cases]
+    env = GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **ENGINE_SETTINGS)
+    return env, cases

@@ -1,0 +1,252 @@
+"""The Bottleneck task: maps, instances, the SRMT observation, the five rewards, shortest paths."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+import torch
+
+from srmt.envs import GridEnv, make_layout
+from srmt.envs.maps import bottleneck_ascii, bottleneck_obstacles, bottleneck_starts_goals
+from srmt.envs.paths import bfs_next
+from srmt.envs.tasks import (
+    MAP_SETS,
+    TEST_LENGTHS,
+    TRAIN_LENGTHS,
+    bottleneck_eval_env,
+    bottleneck_train_env,
+    map_set,
+)
+from srmt.scripted import path_following_actions
+
+STAY, UP, DOWN, LEFT, RIGHT = range(5)
+
+# SPEC section 3: (a0 start, a1 start, a0 goal, a1 goal) per test seed, rows relative to L where marked.
+SPEC_TABLE = {
+    0: ((1, 5), ("L+3", 2), ("L+2", 0), (0, 0)),
+    1: ((0, 4), ("L+3", 8), ("L+2", 1), (1, 8)),
+    2: ((1, 2), ("L+2", 2), ("L+2", 7), (0, 0)),
+    3: ((1, 0), ("L+2", 2), ("L+2", 7), (1, 5)),
+    4: ((1, 8), ("L+3", 4), ("L+3", 8), (1, 0)),
+    5: ((1, 7), ("L+2", 7), ("L+2", 4), (1, 2)),
+    6: ((0, 4), ("L+3", 3), ("L+3", 3), (1, 3)),
+    7: ((1, 5), ("L+3", 8), ("L+3", 6), (1, 2)),
+    8: ((1, 2), ("L+2", 8), ("L+2", 2), (1, 7)),
+    9: ((0, 7), ("L+3", 2), ("L+2", 5), (1, 6)),
+}
+
+
+def _cell(spec, L):
+    row, col = spec
+    if isinstance(row, str):
+        row = L + int(row.split("+")[1])
+    return (row, col)
+
+
+@pytest.mark.parametrize("L", [3, 20, 1000])
+def test_test_seed_instances_equal_the_spec_table(L):
+    for seed, (a0, a1, g0, g1) in SPEC_TABLE.items():
+        starts, goals = bottleneck_starts_goals(L, seed)
+        assert [tuple(c) for c in starts] == [_cell(a0, L), _cell(a1, L)], f"starts, seed {seed}"
+        assert [tuple(c) for c in goals] == [_cell(g0, L), _cell(g1, L)], f"goals, seed {seed}"
+
+
+def test_bottleneck_map_shape():
+    assert bottleneck_ascii(2) == "\n".join(
+        [".........", ".........", "####.####", "####.####", ".........", "........."]
+    )
+    assert bottleneck_obstacles(1000).shape == (1004, 9)
+
+
+@pytest.mark.parametrize("L", [0, -3, 2.5])
+def test_bad_corridor_length(L):
+    with pytest.raises(ValueError, match="length: the corridor length must be an integer >= 1"):
+        bottleneck_obstacles(L)
+
+
+def test_map_sets():
+    assert len(MAP_SETS["bottleneck-train"].lengths) == 16 and TRAIN_LENGTHS[-1] == 27
+    assert len(TEST_LENGTHS) == 58 and TEST_LENGTHS[-1] == 1000
+    assert map_set("bottleneck-test").episode_steps(1000) == 2100
+    assert map_set("bottleneck-train").episode_steps(5) == 512
+    with pytest.raises(ValueError, match="valid: bottleneck-train, bottleneck-test"):
+        map_set("maze")
+
+
+def test_fresh_instances_change_every_episode_fixed_do_not():
+    for instances, expect_change in (("fresh", True), ("fixed", False)):
+        env = bottleneck_train_env(2, instances=instances, episode_steps=3, lengths=(3,))
+        env.reset(seed=1)
+        starts = set()
+        for _ in range(12):
+            env.step(torch.zeros(2, 2, dtype=torch.long))
+            if int(env.t[0]) == 0:
+                starts.add(tuple(env.pos[0].tolist()))
+        assert (len(starts) > 1) == expect_change, instances
+
+
+# ------------------------------------------------------------------------------------------
+# Shortest paths
+
+
+def brute_force_distances(free: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
+    h, w = free.shape
+    dist = np.full((h, w), -1)
+    dist[goal] = 0
+    q = deque([goal])
+    while q:
+        r, c = q.popleft()
+        for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+            if 0 <= nr < h and 0 <= nc < w and free[nr, nc] and dist[nr, nc] < 0:
+                dist[nr, nc] = dist[r, c] + 1
+                q.append((nr, nc))
+    return dist
+
+
+def test_bfs_next_steps_along_shortest_paths_with_documented_tie_break():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        h, w = (int(v) for v in rng.integers(3, 15, size=2))
+        free = rng.random((h, w)) > 0.3
+        goal = tuple(int(v) for v in np.argwhere(free)[rng.integers(free.sum())])
+        nxt = bfs_next(torch.from_numpy(free)[None], torch.tensor([goal[0] * w + goal[1]]))[0].numpy()
+        dist = brute_force_distances(free, goal)
+        for r in range(h):
+            for c in range(w):
+                n = nxt[r * w + c]
+                if not free[r, c] or dist[r, c] <= 0:
+                    assert n == r * w + c
+                    continue
+                first = next(
+                    (nr, nc)
+                    for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1))
+                    if 0 <= nr < h and 0 <= nc < w and dist[nr, nc] == dist[r, c] - 1
+                )
+                assert divmod(int(n), w) == first
+
+
+# ------------------------------------------------------------------------------------------
+# SRMT observation
+
+
+def srmt_env(grid: str, r: int = 2, reward: str = "sparse", on_target: str = "finish") -> GridEnv:
+    env = GridEnv([make_layout(grid, max_episode_steps=50)], obs_radius=r, observation="srmt", reward=reward,
+                  collision_system="block_both", on_target=on_target)  # fmt: skip
+    env.reset()
+    return env
+
+
+def test_srmt_observation_cell_by_cell_at_a_corner():
+    #   0123
+    # 0 a..#
+    # 1 .#.B
+    # 2 ..Ab
+    env = srmt_env("a..#\n.#.B\n..Ab", r=2)
+    obs = env.observe()[0]
+    # Agent a at (0, 0); window rows/cols -2..2. Row/col 0 of the window: beyond the ring (free);
+    # row/col 1: the ring. a's path to A (2, 2): down to (1, 0), (2, 0), then right (2, 1), (2, 2):
+    # the window holds (0,0), (1,0), (2,0) and (2,1), (2,2).
+    expected0 = np.array(
+        [
+            [0, 0, 0, 0, 0],
+            [0, -1, -1, -1, -1],
+            [0, -1, 1, 0, 0],
+            [0, -1, 1, -1, 0],
+            [0, -1, 1, 1, 1],
+        ],
+        dtype=np.float32,
+    )
+    np.testing.assert_array_equal(obs[0, 0].numpy(), expected0)
+    assert obs[0, 1].nonzero().tolist() == [[2, 2]]  # only a itself; b at (2, 3) is outside
+    assert obs[0, 2].sum() == 0  # b's goal (1, 3) is outside a's window
+    # Agent b at (2, 3), goal B (1, 3): path is (2,3) -> (1,3). a's goal A (2, 2) is to b's left.
+    # b's window: map rows 0..2 then the ring and beyond; map cols 1..3 then the ring and beyond.
+    expected1 = np.array(
+        [
+            [0, 0, -1, -1, 0],
+            [-1, 0, 1, -1, 0],
+            [0, 0, 1, -1, 0],
+            [-1, -1, -1, -1, 0],
+            [0, 0, 0, 0, 0],
+        ],
+        dtype=np.float32,
+    )
+    np.testing.assert_array_equal(obs[1, 0].numpy(), expected1)
+    assert obs[1, 2].nonzero().tolist() == [[2, 1]]
+    assert obs[1, 1].nonzero().tolist() == [[2, 2]]
+
+
+def test_srmt_path_stops_where_it_leaves_the_window():
+    env = srmt_env("a.......A", r=1)
+    obs = env.observe()[0, 0, 0]
+    np.testing.assert_array_equal(obs[1].numpy(), [-1, 1, 1])
+
+
+# ------------------------------------------------------------------------------------------
+# Rewards: one hand-built episode per variant.
+
+
+@pytest.mark.parametrize(
+    "reward,along,off,stay,blocked,arrive",
+    [
+        ("sparse", 0.0, 0.0, 0.0, 0.0, 1.0),
+        ("directional", 0.005, 0.0, 0.0, 0.0, 1.0),
+        ("directional_negative", -0.005, -0.01, -0.01, -0.01, 1.0),
+        ("moving_negative", -0.01, -0.01, -0.005, -0.01, 1.0),
+        ("dense", -0.01, -0.01, -0.01, -0.01, 1.0),
+    ],
+)
+def test_reward_variants_on_a_hand_built_episode(reward, along, off, stay, blocked, arrive):
+    env = srmt_env("a..A\n....", r=1, reward=reward)
+
+    def step(action):
+        return float(env.step(torch.tensor([[action]]))[1][0, 0])
+
+    # a at (0, 0), goal (0, 3); ties are broken up, down, left, right.
+    assert step(DOWN) == pytest.approx(off)  # the path runs right along row 0
+    assert step(RIGHT) == pytest.approx(off)  # from (1, 0) the path's next cell is (0, 0)
+    assert step(STAY) == pytest.approx(stay)
+    assert step(DOWN) == pytest.approx(blocked)  # into the ring below the map: a blocked move
+    assert step(UP) == pytest.approx(along)  # (1, 1) -> (0, 1)
+    assert step(RIGHT) == pytest.approx(along)
+    assert step(RIGHT) == pytest.approx(arrive)
+
+
+def test_finished_agent_gets_no_shaping():
+    env = srmt_env("aA\nb.\n.B", r=1, reward="dense")
+    _, rew, *_ = env.step(torch.tensor([[RIGHT, STAY]]))
+    assert rew[0].tolist() == pytest.approx([1.0, -0.01])
+    _, rew, *_ = env.step(torch.tensor([[RIGHT, STAY]]))
+    assert rew[0].tolist() == pytest.approx([0.0, -0.01])
+
+
+def test_unknown_reward_lists_valid_names():
+    with pytest.raises(ValueError, match="reward: unknown value 'shiny'; valid: env, sparse, directional"):
+        GridEnv([make_layout("aA")], reward="shiny")
+
+
+# ------------------------------------------------------------------------------------------
+
+
+def test_path_following_deadlocks_in_the_corridor():
+    env, cases = bottleneck_eval_env([3, 12, 30], seeds=range(3))
+    env.reset()
+    for _ in range(200):
+        _, _, _, _, info = env.step(path_following_actions(env))
+        if "episode" in info:
+            assert info["episode"]["CSR"].tolist() == [0.0] * len(info["episode"]["env_ids"])
+        if bool(info["done"].all()):
+            break
+    assert bool(info["done"].all())
+
+
+def test_path_following_solves_a_single_agent():
+    env = GridEnv([make_layout("a.#.\n...A")], obs_radius=1, on_target="finish")
+    env.reset()
+    total = 0.0
+    for _ in range(6):
+        _, rew, _, _, info = env.step(path_following_actions(env))
+        total += float(rew.sum())
+    assert total == 1.0
