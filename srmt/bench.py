@@ -114,3 +114,52 @@ def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = Fal
         info = {"bench": "env", "device": device, "torch_threads": torch.get_num_threads()}
         print(json.dumps({**info, "results": results}))
     return results
+
+
+def calls_per_second(fn, seconds: float, warmup: int = 1) -> float:
+    """How often ``fn()`` runs per second, measured for about ``seconds`` after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        fn()
+        n += 1
+    return n / (time.perf_counter() - start)
+
+
+def _fwd_bwd(policy, obs, actions, state, reset, active) -> None:
+    logp, ent, value = policy.evaluate(obs, actions, state, reset, active)
+    (logp.mean() + ent.mean() + value.mean()).backward()
+
+
+def run_model_bench(
+    seconds: float = 2.0, envs: int = 256, steps: int = 8, device: str = "cpu", as_json: bool = False
+) -> list[dict]:
+    """Forward + backward of ``ActorCritic.evaluate`` over (steps, envs, 2 agents) per core, bottleneck
+    size: training-side agent-steps per second of the model alone."""
+    from .models import CORES, ActorCritic, ModelConfig
+
+    results = []
+    for core in CORES:
+        torch.manual_seed(0)
+        policy = ActorCritic(ModelConfig(core=core)).to(device)
+        obs = torch.randn(steps, envs, 2, 3, 5, 5, device=device)
+        actions = torch.randint(0, 5, (steps, envs, 2), device=device)
+        reset = torch.zeros(steps, envs, 2, dtype=torch.bool, device=device)
+        active = torch.ones_like(reset)
+        state = policy.initial_state(envs, 2, device)
+
+        rate = (
+            steps
+            * envs
+            * 2
+            * calls_per_second(
+                lambda p=policy, o=obs, a=actions, s=state, r=reset, act=active: _fwd_bwd(p, o, a, s, r, act), seconds
+            )
+        )
+        results.append({"core": core, "fwd_bwd_agent_steps_per_s": round(rate)})
+        if not as_json:
+            print(f"{core:<10} forward+backward {rate:>12,.0f} agent-steps/s", flush=True)
+    if as_json:
+        print(json.dumps({"bench": "models", "device": device, "envs": envs, "steps": steps, "results": results}))
+    return results

@@ -1,4 +1,4 @@
-"""The ``srmt`` command line: ``srmt bench env`` (more subcommands arrive with their issues)."""
+"""The ``srmt`` command line."""
 
 from __future__ import annotations
 
@@ -7,10 +7,25 @@ import sys
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from .bench import run_env_bench
+    from . import bench
 
     if args.what == "env":
-        run_env_bench(seconds=args.seconds, device=args.device, as_json=args.json)
+        bench.run_env_bench(seconds=args.seconds, device=args.device, as_json=args.json)
+    elif args.what == "models":
+        bench.run_model_bench(seconds=args.seconds, device=args.device, as_json=args.json)
+    return 0
+
+
+def _models(args: argparse.Namespace) -> int:
+    """Parameter counts of every core at both model sizes."""
+    from .models import CORES, ActorCritic
+    from .models.config import MODEL_SIZES, model_size
+    from .models.policy import parameter_count
+
+    print(f"{'core':<10}" + "".join(f"{size:>14}" for size in MODEL_SIZES))
+    for core in CORES:
+        counts = [parameter_count(ActorCritic(model_size(size, core=core))) for size in MODEL_SIZES]
+        print(f"{core:<10}" + "".join(f"{c:>14,}" for c in counts))
     return 0
 
 
@@ -18,11 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
-    bench.add_argument("what", choices=["env"], help="what to benchmark")
+    bench.add_argument("what", choices=["env", "models"], help="what to benchmark")
     bench.add_argument("--seconds", type=float, default=3.0, help="measuring time per configuration and side")
     bench.add_argument("--device", default="cpu", help="torch device for our side")
     bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     bench.set_defaults(func=_bench)
+    models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
+    models.set_defaults(func=_models)
     return parser
 
 

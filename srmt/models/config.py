@@ -1,0 +1,44 @@
+"""Model configuration: a frozen dataclass, with the two sizes of the paper as named presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    core: str = "srmt"
+    """srmt | rmt | attention | gru | empty"""
+    obs_channels: int = 3
+    obs_radius: int = 2
+    """observation window is (2r+1)^2"""
+    encoder_filters: int = 8
+    encoder_blocks: int = 1
+    hidden: int = 16
+    """encoder output and transformer width"""
+    heads: int = 4
+    mlp_ratio: int = 4
+    """the transformer MLP is mlp_ratio * hidden wide"""
+    history: int = 8
+    """past observation embeddings in each agent's token sequence"""
+    dropout: float = 0.0
+    gru_hidden: int = 16
+    attn_mask: str = "full"
+    """full (the paper) | causal (the reference code: the memory token sees only itself)"""
+    memory_grad: str = "through"
+    """through: gradients flow through memory and history across the rollout window (the paper);
+    detach: the recurrent state enters each step as a constant (the reference code)"""
+    reset_memory: bool = True
+    """reset memory and history at an episode's start (False: the reference code's training)"""
+
+
+MODEL_SIZES = {
+    "bottleneck": ModelConfig(),
+    "lifelong": ModelConfig(obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512),
+}
+
+
+def model_size(name: str, **overrides) -> ModelConfig:
+    if name not in MODEL_SIZES:
+        raise ValueError(f"model size: unknown name {name!r}; valid: {', '.join(MODEL_SIZES)}")
+    return replace(MODEL_SIZES[name], **overrides)

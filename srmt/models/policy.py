@@ -1,0 +1,78 @@
+"""The actor-critic policy: spatial encoder -> core -> actor (5 logits) and critic (1 value)."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import nn
+from torch.distributions import Categorical
+
+from .config import ModelConfig
+from .cores import make_core
+from .encoder import SpatialEncoder
+
+NUM_ACTIONS = 5
+
+
+class ActOutput(NamedTuple):
+    action: torch.Tensor  # (B, N) long
+    log_prob: torch.Tensor  # (B, N)
+    value: torch.Tensor  # (B, N)
+    state: torch.Tensor  # (B, N, state_dim)
+
+
+class ActorCritic(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        window = 2 * cfg.obs_radius + 1
+        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, window, cfg.hidden)
+        self.core = make_core(cfg)
+        self.actor = nn.Linear(self.core.out_dim, NUM_ACTIONS)
+        self.critic = nn.Linear(self.core.out_dim, 1)
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        # Orthogonal init, as in the PPO literature: sqrt(2) for hidden layers, a near-uniform policy
+        # (0.01) and unit gain for the value at the start.
+        for m in self.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                nn.init.orthogonal_(m.weight, math.sqrt(2))
+                nn.init.zeros_(m.bias)
+        nn.init.orthogonal_(self.actor.weight, 0.01)
+        nn.init.orthogonal_(self.critic.weight, 1.0)
+
+    def initial_state(self, B: int, N: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        return self.core.initial_state(B, N, device)
+
+    def forward(self, obs, state, reset, active):
+        """One step: obs (B, N, C, S, S) -> logits (B, N, 5), value (B, N), state."""
+        y, state = self.core(self.encoder(obs), state, reset, active)
+        return self.actor(y), self.critic(y).squeeze(-1), state
+
+    @torch.no_grad()
+    def act(self, obs, state, reset, active, greedy: bool = False, generator: torch.Generator | None = None):
+        logits, value, state = self(obs, state, reset, active)
+        if greedy:
+            action = logits.argmax(-1)
+        else:
+            probs = torch.softmax(logits, -1)
+            B, N, A = probs.shape
+            action = torch.multinomial(probs.reshape(B * N, A), 1, generator=generator).reshape(B, N)
+        log_prob = torch.log_softmax(logits, -1).gather(-1, action[..., None]).squeeze(-1)
+        return ActOutput(action, log_prob, value, state)
+
+    def evaluate(self, obs, actions, state, reset, active):
+        """For the PPO update: obs (T, B, N, C, S, S), actions (T, B, N), the core state before the
+        first step, reset/active (T, B, N). The encoder and heads run on all T*B*N at once; the core is
+        unrolled from ``state``. Returns log_prob, entropy, value, each (T, B, N)."""
+        x = self.encoder(obs)  # (T, B, N, D)
+        y, _ = self.core.unroll(x, state, reset, active)
+        dist = Categorical(logits=self.actor(y))
+        return dist.log_prob(actions), dist.entropy(), self.critic(y).squeeze(-1)
+
+
+def parameter_count(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
