@@ -104,3 +104,28 @@ def bottleneck_eval_env(
     layouts = [bottleneck_layout(L, s, episode_steps(L)) for L, s in cases]
     env = GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **ENGINE_SETTINGS)
     return env, cases
+
+
+CORRIDOR = "a...A"
+TASKS = ("bottleneck", "corridor")
+
+
+def corridor_train_env(
+    num_envs: int, *, reward: str = "sparse", episode_steps: int = 6, device: str | torch.device = "cpu"
+) -> GridEnv:
+    """One agent walking a 5-cell corridor to its far end: the smallest task that needs learning (a
+    random policy rarely gets there within ``episode_steps``)."""
+    from .layout import make_layout
+
+    layout = make_layout(CORRIDOR, max_episode_steps=episode_steps)
+    return GridEnv([layout] * num_envs, reward=reward, observation="srmt", device=device, **ENGINE_SETTINGS)
+
+
+def make_train_env(cfg, device: str | torch.device = "cpu") -> GridEnv:
+    """The training environments a ``TrainConfig`` asks for."""
+    if cfg.task == "bottleneck":
+        return bottleneck_train_env(cfg.num_envs, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
+                                    episode_steps=cfg.episode_steps, device=device)  # fmt: skip
+    if cfg.task == "corridor":
+        return corridor_train_env(cfg.num_envs, reward=cfg.reward, episode_steps=cfg.episode_steps, device=device)
+    raise ValueError(f"task: unknown name {cfg.task!r}; valid: {', '.join(TASKS)}")

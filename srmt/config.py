@@ -1,0 +1,168 @@
+"""Training configuration: frozen dataclasses, named presets, and their command-line form.
+
+Every field of ``TrainConfig`` and of its ``ModelConfig`` is a flag of ``srmt train`` (``--lr 3e-4``,
+``--core rmt``, ``--no-reset-memory``); the text under each field is its ``--help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from .models.config import ModelConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    task: str = "bottleneck"
+    """bottleneck (the 16 training maps) | corridor (one agent, a 5-cell corridor: the smoke test)"""
+    reward: str = "sparse"
+    """sparse | directional | directional_negative | moving_negative | dense"""
+    instances: str = "fresh"
+    """fresh: a new start/goal draw every episode; fixed: one per environment (the reference)"""
+    episode_steps: int = 512
+    """episode limit of the training maps"""
+    seed: int = 1
+    device: str = "auto"
+    """cpu | cuda | auto"""
+    threads: int = 0
+    """torch CPU threads (0: torch's default)"""
+    num_envs: int = 256
+    """environments stepped together (2 agents each on the Bottleneck)"""
+    rollout: int = 8
+    """steps per environment between updates (T)"""
+    total_steps: int = 20_000_000
+    """agent-steps to train for"""
+    lr: float = 1.3e-4
+    lr_schedule: str = "kl_adaptive"
+    """kl_adaptive (lr / 1.5 when KL > 2 x target, x 1.5 when below half) | constant"""
+    target_kl: float = 0.008
+    lr_min: float = 1e-6
+    lr_max: float = 1e-2
+    gamma: float = 0.9716
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    """PPO ratio clip"""
+    value_clip: float = 1.0
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0156
+    max_grad_norm: float = 4.0
+    epochs: int = 1
+    minibatches: int = 1
+    """minibatches per epoch, each a set of whole environments (all agents, all T steps)"""
+    normalize_advantages: bool = True
+    log_every: int = 20
+    """updates between log lines and log records"""
+    checkpoint_every: int = 200
+    """updates between checkpoints"""
+    keep_checkpoints: int = 3
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> TrainConfig:
+        data = dict(data)
+        model = ModelConfig(**data.pop("model", {}))
+        known = {f.name for f in fields(TrainConfig)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"config: unknown fields {sorted(unknown)}")
+        return TrainConfig(**data, model=model)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _paper(reward: str) -> TrainConfig:
+    # The paper's hyper-parameters (SPEC section 6). Its minibatch of 16384 samples of 8-step rollouts
+    # is 1024 environments x 2 agents x 8 steps here.
+    return TrainConfig(reward=reward, num_envs=1024)
+
+
+def _fast(reward: str) -> TrainConfig:
+    # Half the paper's batch (twice the updates per agent-step), and the KL-adaptive learning rate
+    # capped at 1e-3: with sparse rewards most batches carry no signal, the normalised advantages are
+    # noise, and Adam at the reference's 1e-2 cap walks the policy away from what it had learned.
+    return TrainConfig(reward=reward, num_envs=512, lr=3e-4, lr_max=1e-3)
+
+
+REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")
+PRESETS: dict[str, TrainConfig] = {}
+for _r in REWARD_NAMES:
+    PRESETS[f"bottleneck-{_r}"] = _fast(_r)
+    PRESETS[f"bottleneck-{_r}-paper"] = _paper(_r)
+PRESETS["smoke"] = TrainConfig(
+    task="corridor",
+    reward="sparse",
+    episode_steps=6,
+    num_envs=64,
+    rollout=8,
+    total_steps=64 * 8 * 300,
+    lr=3e-3,
+    lr_schedule="constant",
+    minibatches=1,
+    epochs=2,
+    entropy_coef=0.01,
+    log_every=50,
+    checkpoint_every=100,
+)
+
+
+def preset(name: str) -> TrainConfig:
+    if name not in PRESETS:
+        raise ValueError(f"preset: unknown name {name!r}; valid: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+# -------------------------------------------------------------------------------------------------
+# Dataclass fields as command-line flags
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The string literal written under each field of a dataclass (its documentation)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def _flag_fields():
+    """(dataclass, field) for every flag: the train fields, then the model fields."""
+    out = [(TrainConfig, f) for f in fields(TrainConfig) if f.name != "model"]
+    out += [(ModelConfig, f) for f in fields(ModelConfig)]
+    return out
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    defaults = {TrainConfig: TrainConfig(), ModelConfig: ModelConfig()}
+    docs = {TrainConfig: field_docs(TrainConfig), ModelConfig: field_docs(ModelConfig)}
+    for cls, f in _flag_fields():
+        default = getattr(defaults[cls], f.name)
+        flag = "--" + f.name.replace("_", "-")
+        text = docs[cls].get(f.name, "")
+        text = f"{text} (default of the preset; base default {default!r})" if text else f"base default {default!r}"
+        if isinstance(default, bool):
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=text)
+        else:
+            parser.add_argument(flag, dest=f.name, type=type(default), default=None, metavar=type(default).__name__,
+                                help=text)  # fmt: skip
+
+
+def config_from_args(base: TrainConfig, args: argparse.Namespace) -> TrainConfig:
+    """``base`` with every flag that was given on the command line."""
+    train, model = {}, {}
+    for cls, f in _flag_fields():
+        value = getattr(args, f.name, None)
+        if value is not None:
+            (train if cls is TrainConfig else model)[f.name] = value
+    return replace(base, **train, model=replace(base.model, **model))

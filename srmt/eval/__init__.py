@@ -1,0 +1,1 @@
+"""Evaluation: running policies on test suites, statistics, reports and figures."""

@@ -1,0 +1,1 @@
+"""Synchronous PPO over the batched engine: rollout, GAE, loss, trainer."""

@@ -1,0 +1,257 @@
+"""The PPO trainer: rollout -> GAE -> minibatches of whole environments -> loss -> log, checkpoint.
+
+Read top to bottom, ``Trainer.run`` is the whole algorithm; everything else is bookkeeping.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from ..checkpoint import CheckpointError, list_checkpoints, load_checkpoint, save_checkpoint
+from ..config import TrainConfig
+from ..envs.tasks import make_train_env
+from ..models.policy import ActorCritic
+from .gae import gae
+from .loss import ppo_loss
+from .rollout import Rollout, RolloutWorker
+
+
+class TrainingError(RuntimeError):
+    pass
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
+        raise ValueError(f"device: unknown value {name!r}; valid: cpu, cuda, auto")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("device: cuda was asked for but torch sees no CUDA device")
+    return torch.device(name)
+
+
+def policy_from_checkpoint(data: dict, device: torch.device | str = "cpu") -> tuple[ActorCritic, TrainConfig]:
+    cfg = TrainConfig.from_dict(json.loads(data["config"]))
+    policy = ActorCritic(cfg.model).to(device)
+    try:
+        policy.load_state_dict(data["model"])
+    except RuntimeError as err:
+        reason = str(err).splitlines()[0]
+        raise CheckpointError(f"checkpoint: weights do not fit the model of its config: {reason}") from None
+    return policy, cfg
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True):
+        self.out = Path(out)
+        self.ckpt_dir = self.out / "checkpoints"
+        self.progress = progress
+        if resume:
+            found = list_checkpoints(self.ckpt_dir)
+            if not found:
+                raise CheckpointError(f"resume: no checkpoint in {self.ckpt_dir}")
+            data = load_checkpoint(found[-1])
+            saved = TrainConfig.from_dict(json.loads(data["config"]))
+            for name in ("task", "model"):
+                if getattr(saved, name) != getattr(cfg, name):
+                    raise ValueError(f"resume: the run in {self.out} was made with {name}={getattr(saved, name)}, "
+                                     f"not {getattr(cfg, name)}")  # fmt: skip
+        self.cfg = cfg
+        if cfg.model.obs_radius != 2:
+            raise ValueError(f"obs_radius: the {cfg.task} task observes a 5x5 window (2), got {cfg.model.obs_radius}")
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
+        self.device = resolve_device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        self.env = make_train_env(cfg, self.device)
+        self.policy = ActorCritic(cfg.model).to(self.device)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
+        self.lr = cfg.lr
+        self.update = 0
+        self.agent_steps = 0
+        self.sampler = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        if resume:
+            self._restore(data)
+        # A resumed run starts fresh episodes, from a seed of its own so they differ from the first.
+        env_seed = cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update
+        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, self.sampler)
+        self.steps_per_update = cfg.rollout * int(self.env.exists.sum())
+        self.total_updates = max(1, math.ceil(cfg.total_steps / self.steps_per_update))
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(cfg.to_json())
+        self._writer = None
+
+    # ---------------------------------------------------------------------------------------------
+
+    def run(self) -> dict[str, float]:
+        cfg = self.cfg
+        last_log: dict[str, float] = {}
+        start, steps_at_start = time.perf_counter(), self.agent_steps
+        while self.update < self.total_updates:
+            rollout = self.worker.collect(cfg.rollout)
+            adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
+            losses = self._optimise(rollout, adv, ret)
+            losses["kl"] = self._kl_after_update(rollout)
+            self.update += 1
+            self.agent_steps += self.steps_per_update
+            if cfg.lr_schedule == "kl_adaptive":
+                self._adapt_lr(losses["kl"])
+            if self.update % cfg.log_every == 0 or self.update == self.total_updates:
+                sps = (self.agent_steps - steps_at_start) / (time.perf_counter() - start)
+                last_log = self._log(losses, sps)
+            if self.update % cfg.checkpoint_every == 0 or self.update == self.total_updates:
+                self.save()
+        if self.progress:
+            print(file=sys.stderr)
+        self.close()
+        return last_log
+
+    def _optimise(self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor) -> dict[str, float]:
+        cfg = self.cfg
+        B = self.env.B
+        mask = r.active.float()
+        sums: dict[str, float] = {}
+        n = 0
+        for _ in range(cfg.epochs):
+            order = torch.randperm(B, generator=self.sampler, device=self.device)
+            for ids in order.chunk(cfg.minibatches):
+                # Whole environments: every agent and every step, the core unrolled from the stored state.
+                logp, ent, value = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids],
+                                                        r.reset[:, ids], r.active[:, ids])  # fmt: skip
+                parts = ppo_loss(
+                    logp, ent, value, r.log_prob[:, ids], r.value[:, ids], adv[:, ids], ret[:, ids], mask[:, ids],
+                    clip=cfg.clip, value_clip=cfg.value_clip, value_coef=cfg.value_coef,
+                    entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages,
+                )  # fmt: skip
+                if not torch.isfinite(parts.total):
+                    raise TrainingError(self._nonfinite("the loss"))
+                self.optimizer.zero_grad(set_to_none=True)
+                parts.total.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                if not all(torch.isfinite(p).all() for p in self.policy.parameters()):
+                    raise TrainingError(self._nonfinite("a parameter"))
+                for key, v in parts._asdict().items():
+                    sums[key] = sums.get(key, 0.0) + float(v.detach())
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+                n += 1
+        return {k: v / n for k, v in sums.items()}
+
+    @torch.no_grad()
+    def _kl_after_update(self, r: Rollout, max_envs: int = 64) -> float:
+        """KL(rollout policy || updated policy) on up to ``max_envs`` whole environments. Measured after
+        the optimiser steps: during a single epoch's first minibatch the two policies are the same."""
+        ids = torch.arange(min(max_envs, self.env.B), device=self.device)
+        logp, _, _ = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids], r.reset[:, ids],
+                                          r.active[:, ids])  # fmt: skip
+        log_ratio = logp - r.log_prob[:, ids]
+        mask = r.active[:, ids].float()
+        return float((((log_ratio.exp() - 1) - log_ratio) * mask).sum() / mask.sum().clamp(min=1.0))
+
+    def _adapt_lr(self, kl: float) -> None:
+        cfg = self.cfg
+        if kl > 2.0 * cfg.target_kl:
+            self.lr = max(cfg.lr_min, self.lr / 1.5)
+        elif kl < 0.5 * cfg.target_kl:
+            self.lr = min(cfg.lr_max, self.lr * 1.5)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr
+
+    def _nonfinite(self, what: str) -> str:
+        found = list_checkpoints(self.ckpt_dir)
+        keep = f"the last good checkpoint is {found[-1]}" if found else "no checkpoint was written yet"
+        return f"{what} became non-finite at update {self.update + 1}; training stopped, {keep}"
+
+    # ---------------------------------------------------------------------------------------------
+    # Logging
+
+    def _log(self, losses: dict[str, float], sps: float) -> dict[str, float]:
+        episodes = self.worker.stats.means()
+        n_episodes = self.worker.stats.count
+        self.worker.stats.clear()
+        record = {"update": self.update, "agent_steps": self.agent_steps, "charts/sps": sps, "charts/lr": self.lr}
+        record.update({f"charts/{k}": v for k, v in episodes.items()})
+        record["charts/episodes"] = n_episodes
+        record.update({f"losses/{k}": v for k, v in losses.items() if k != "total"})
+        with open(self.out / "log.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        self._csv(record)
+        writer = self._tensorboard()
+        if writer is not None:
+            for key, value in record.items():
+                if key not in ("update", "agent_steps"):
+                    writer.add_scalar(key, value, self.agent_steps)
+            writer.flush()
+        if self.progress:
+            done = self.update / self.total_updates
+            bar = "#" * int(24 * done) + "-" * (24 - int(24 * done))
+            ep = {k: episodes.get(k, float("nan")) for k in ("CSR", "ISR", "reward")}
+            line = (
+                f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  CSR {ep['CSR']:.3f}  ISR {ep['ISR']:.3f}  "
+                f"reward {ep['reward']:+.3f}  lr {self.lr:.1e}"
+            )
+            end = "\r" if sys.stderr.isatty() else "\n"
+            print(line, end=end, file=sys.stderr, flush=True)
+        return record
+
+    def _csv(self, record: dict) -> None:
+        path = self.out / "log.csv"
+        keys = ["update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/reward",
+                "charts/ep_length", "charts/episodes", "losses/policy", "losses/value", "losses/entropy",
+                "losses/approx_kl", "losses/clip_frac", "losses/grad_norm"]  # fmt: skip
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(record)
+
+    def _tensorboard(self):
+        if self._writer is None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # tensorboard missing: the JSONL and CSV logs still hold everything
+                self._writer = False
+                return None
+            self._writer = SummaryWriter(str(self.out / "tb"))
+        return self._writer or None
+
+    def close(self) -> None:
+        if self._writer:
+            self._writer.close()
+
+    # ---------------------------------------------------------------------------------------------
+    # Checkpoints
+
+    def save(self) -> Path:
+        payload = {
+            "config": self.cfg.to_json(),
+            "model": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "update": self.update,
+            "agent_steps": self.agent_steps,
+            "lr": self.lr,
+            "rng_torch": torch.get_rng_state(),
+            "rng_sampler": self.sampler.get_state(),
+        }
+        return save_checkpoint(self.ckpt_dir, self.update, payload, self.cfg.keep_checkpoints)
+
+    def _restore(self, data: dict) -> None:
+        self.policy.load_state_dict(data["model"])
+        self.optimizer.load_state_dict(data["optimizer"])
+        self.update, self.agent_steps, self.lr = int(data["update"]), int(data["agent_steps"]), float(data["lr"])
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr
+        torch.set_rng_state(data["rng_torch"])
+        self.sampler.set_state(data["rng_sampler"])
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict[str, float]:
+    return Trainer(cfg, out, resume=resume, progress=progress).run()

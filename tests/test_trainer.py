@@ -1,0 +1,174 @@
+"""PPO: GAE, the loss, the trainer (learning, seeding, checkpoints, resume) and `srmt train` errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from srmt.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
+from srmt.config import TrainConfig, preset
+from srmt.envs.tasks import corridor_train_env
+from srmt.eval.runner import evaluate_policy
+from srmt.ppo.gae import gae
+from srmt.ppo.trainer import Trainer, TrainingError, policy_from_checkpoint
+
+
+def gae_reference(rewards, values, ends, next_value, gamma, lam):
+    """Plain loops over every (t, agent), straight from the definition."""
+    T = len(rewards)
+    flat = lambda x: x.reshape(T, -1).tolist()  # noqa: E731
+    r, v, e, nv = flat(rewards), flat(values), flat(ends), next_value.reshape(-1).tolist()
+    adv = [[0.0] * len(nv) for _ in range(T)]
+    for k in range(len(nv)):
+        running = 0.0
+        for t in reversed(range(T)):
+            following = nv[k] if t == T - 1 else v[t + 1][k]
+            keep = 0.0 if e[t][k] else 1.0
+            delta = r[t][k] + gamma * following * keep - v[t][k]
+            running = delta + gamma * lam * keep * running
+            adv[t][k] = running
+    return torch.tensor(adv).reshape(rewards.shape)
+
+
+def test_gae_matches_the_definition():
+    g = torch.Generator().manual_seed(0)
+    shape = (7, 3, 2)
+    rewards, values = torch.randn(shape, generator=g), torch.randn(shape, generator=g)
+    ends = torch.rand(shape, generator=g) < 0.3
+    next_value = torch.randn(shape[1:], generator=g)
+    adv, ret = gae(rewards, values, ends, next_value, 0.97, 0.9)
+    torch.testing.assert_close(adv, gae_reference(rewards, values, ends, next_value, 0.97, 0.9))
+    torch.testing.assert_close(ret, adv + values)
+
+
+def smoke(tmp_path: Path, **overrides) -> TrainConfig:
+    return replace(preset("smoke"), threads=1, **overrides)
+
+
+def success(policy, greedy: bool) -> float:
+    env = corridor_train_env(128, episode_steps=6)
+    env.auto_reset = False
+    return float(evaluate_policy(policy, env, greedy=greedy, seed=0)["CSR"].mean())
+
+
+def test_smoke_preset_learns_the_corridor(tmp_path):
+    trainer = Trainer(smoke(tmp_path, total_steps=64 * 8 * 150), tmp_path / "run", progress=False)
+    before = success(trainer.policy, greedy=False)
+    trainer.run()
+    after = success(trainer.policy, greedy=False)
+    assert before < 0.2, before
+    assert after >= 0.9, after
+
+
+def losses_of(run: Path) -> list[float]:
+    return [json.loads(line)["losses/value"] for line in (run / "log.jsonl").read_text().splitlines()]
+
+
+def test_same_seed_same_losses(tmp_path):
+    cfg = smoke(tmp_path, total_steps=64 * 8 * 12, log_every=3)
+    for name in ("a", "b"):
+        Trainer(cfg, tmp_path / name, progress=False).run()
+    assert losses_of(tmp_path / "a") == losses_of(tmp_path / "b")
+    Trainer(replace(cfg, seed=2), tmp_path / "c", progress=False).run()
+    assert losses_of(tmp_path / "a") != losses_of(tmp_path / "c")
+
+
+def test_checkpoints_atomic_kept_and_resumable(tmp_path):
+    run = tmp_path / "run"
+    cfg = smoke(tmp_path, total_steps=64 * 8 * 10, checkpoint_every=2, keep_checkpoints=2, log_every=5)
+    Trainer(cfg, run, progress=False).run()
+    found = list_checkpoints(run / "checkpoints")
+    assert [p.name for p in found] == ["ckpt_000000000008.pt", "ckpt_000000000010.pt"]
+    assert not list((run / "checkpoints").glob("*.tmp"))
+    data = load_checkpoint(run)  # the run folder resolves to its newest checkpoint
+    assert data["update"] == 10 and data["agent_steps"] == 64 * 8 * 10
+    policy, saved = policy_from_checkpoint(data)
+    assert saved == cfg
+    # Resume for 4 more updates: the counters carry on from the checkpoint.
+    more = replace(cfg, total_steps=64 * 8 * 14)
+    resumed = Trainer(more, run, resume=True, progress=False)
+    assert resumed.update == 10
+    resumed.run()
+    assert load_checkpoint(run)["update"] == 14
+    torch.testing.assert_close(resumed.optimizer.param_groups[0]["lr"], cfg.lr)
+
+
+def test_resume_refuses_another_model(tmp_path):
+    run = tmp_path / "run"
+    cfg = smoke(tmp_path, total_steps=64 * 8 * 2, checkpoint_every=2)
+    Trainer(cfg, run, progress=False).run()
+    other = replace(cfg, model=replace(cfg.model, core="rmt"))
+    with pytest.raises(ValueError, match="resume: the run .* was made with model="):
+        Trainer(other, run, resume=True, progress=False)
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    trainer = Trainer(smoke(tmp_path, total_steps=64 * 8 * 6, checkpoint_every=2), run, progress=False)
+    original = trainer._optimise
+    calls = {"n": 0}
+
+    def poisoned(*args):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            with torch.no_grad():
+                trainer.policy.critic.weight.fill_(float("nan"))
+        return original(*args)
+
+    trainer._optimise = poisoned
+    with pytest.raises(TrainingError, match=r"non-finite at update 4; .*ckpt_000000000002\.pt"):
+        trainer.run()
+    assert load_checkpoint(run)["update"] == 2
+    assert torch.isfinite(load_checkpoint(run)["model"]["critic.weight"]).all()
+
+
+def test_corrupt_and_missing_checkpoints(tmp_path):
+    bad = tmp_path / "ckpt_000000000001.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot read"):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "nothing.pt")
+    torch.save({"hello": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not an srmt checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def srmt(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--preset", "nope"], "invalid choice: 'nope'"),
+        (["--preset", "smoke", "--core", "lstm"], "core: unknown name 'lstm'; valid: srmt, rmt"),
+        (["--preset", "smoke", "--reward", "shiny"], "reward: unknown value 'shiny'; valid:"),
+        (["--preset", "smoke", "--no-such-field", "3"], "unrecognized arguments: --no-such-field"),
+        (["--resume", "--out", "nowhere"], "resume: no checkpoint in nowhere"),
+    ],
+)
+def test_train_cli_errors_are_one_line(tmp_path, args, message):
+    proc = srmt("train", *args, cwd=tmp_path)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_train_cli_runs_and_help_documents_fields(tmp_path):
+    proc = srmt("train", "--help", cwd=tmp_path)
+    assert proc.returncode == 0
+    for field in ("--entropy-coef", "--memory-grad", "--attn-mask", "--instances", "--total-steps"):
+        assert field in proc.stdout
+    assert "reference code" in proc.stdout  # field documentation shows up
+    proc = srmt("train", "--preset", "smoke", "--total-steps", "2048", "--out", "run", "--threads", "1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "run" / "config.json").exists() and list((tmp_path / "run" / "tb").iterdir())
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["agent_steps"] == 2048
