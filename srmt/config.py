@@ -87,10 +87,13 @@ def _paper(reward: str) -> TrainConfig:
 
 
 def _fast(reward: str) -> TrainConfig:
-    # Half the paper's batch (twice the updates per agent-step), and the KL-adaptive learning rate
-    # capped at 1e-3: with sparse rewards most batches carry no signal, the normalised advantages are
-    # noise, and Adam at the reference's 1e-2 cap walks the policy away from what it had learned.
-    return TrainConfig(reward=reward, num_envs=512, lr=3e-4, lr_max=1e-3)
+    # Half the paper's batch (twice the updates per agent-step), a higher learning rate, and the
+    # KL-adaptive schedule capped at 3e-3. Measured on bottleneck-directional: lr capped at 1e-3
+    # learned nothing visible in 3.4M agent-steps (entropy stayed near uniform); at the reference's
+    # 1e-2 cap sparse runs learned, then collapsed (with sparse rewards most batches carry no signal,
+    # normalised advantages are noise, and Adam at 1e-2 walks the policy away); 3e-3 solved most
+    # episodes within 1.8M agent-steps.
+    return TrainConfig(reward=reward, num_envs=512, lr=1e-3, lr_max=3e-3)
 
 
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")

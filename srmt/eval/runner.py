@@ -1,45 +1,68 @@
-"""Runs a policy (or a scripted baseline) for one episode in every environment of a batch."""
+"""Runs policies and scripted baselines for one episode per test case, batched, on our engine or on
+the real ``pogema`` package, and turns the outcomes into pogema-toolbox style records."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
+import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
-from ..models.policy import ActorCritic
+from ..envs.maps import bottleneck_layout
+from ..envs.tasks import ENGINE_SETTINGS
+from ..models.policy import NUM_ACTIONS, ActorCritic
+from .sampling import gumbel_noise
+from .suites import Case
 
 METRIC_KEYS = ("CSR", "ISR", "SoC", "makespan", "ep_length", "SoC_ref")
 
-# act(obs, state, reset, active) -> (actions (B, N), new state)
-ActFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+# act(obs, state, reset, active, step) -> (actions (B, N), new state)
+ActFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int], tuple[torch.Tensor, torch.Tensor]]
 
 
-def policy_act_fn(policy: ActorCritic, greedy: bool, generator: torch.Generator | None = None) -> ActFn:
+def episode_seed(case: Case, torch_seed: int = 0) -> int:
+    """The per-episode sampling seed of a test case (the reference fixes one per episode)."""
+    return (torch_seed * 1_000_003 + case.length * 1009 + case.seed) % 2**31
+
+
+def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None = None) -> ActFn:
+    """Greedy actions, or samples driven by each episode's own stream (``seeds`` (B,))."""
     policy.eval()
 
-    def act(obs, state, reset, active):
-        out = policy.act(obs, state, reset, active, greedy=greedy, generator=generator)
+    def act(obs, state, reset, active, step):
+        noise = None if greedy else gumbel_noise(seeds, step, obs.shape[1], NUM_ACTIONS).to(obs.device)
+        out = policy.act(obs, state, reset, active, greedy=greedy, gumbel=noise)
         return out.action, out.state
 
     return act
 
 
+def scripted_act_fn(env: GridEnv, name: str, seeds: torch.Tensor) -> ActFn:
+    from ..scripted import path_following_actions
+
+    if name == "path_following":
+        return lambda obs, state, reset, active, step: (path_following_actions(env), state)
+    if name == "random":
+        return lambda obs, state, reset, active, step: (gumbel_noise(seeds, step, env.N, NUM_ACTIONS).argmax(-1), state)
+    raise ValueError(f"scripted: unknown name {name!r}; valid: path_following, random")
+
+
 @torch.no_grad()
-def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor) -> dict[str, torch.Tensor]:
     """One episode per environment (``env`` built with ``auto_reset=False``). Returns each metric as a
     (B,) tensor, in environment order."""
     if env.auto_reset:
         raise ValueError("env: run_episodes needs an engine built with auto_reset=False")
     obs, info = env.reset()
-    if state is None:
-        state = torch.zeros(env.B, env.N, 0, device=env.device)
     reset, active = env.exists.clone(), info["active"]
     results = {k: torch.full((env.B,), float("nan"), device=env.device) for k in METRIC_KEYS}
     recorded = torch.zeros(env.B, dtype=torch.bool, device=env.device)
+    step = 0
     while not bool(recorded.all()):
-        actions, state = act(obs, state, reset, active)
+        actions, state = act(obs, state, reset, active, step)
         obs, _, _, _, info = env.step(actions)
+        step += 1
         if "episode" in info:
             ep = info["episode"]
             fresh = ~recorded[ep["env_ids"]]
@@ -51,7 +74,108 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor | None = None) ->
     return results
 
 
+def _batches(cases: Sequence[Case], max_cells: int) -> list[list[int]]:
+    """Case indices grouped by corridor length, so short maps are not padded to the longest, with at
+    most ``max_cells`` canvas rows x environments per batch."""
+    order = sorted(range(len(cases)), key=lambda i: cases[i].length)
+    batches, current, rows = [], [], 0
+    for i in order:
+        h = cases[i].length + 8
+        if current and (len(current) + 1) * max(rows, h) > max_cells:
+            batches.append(current)
+            current, rows = [], 0
+        current.append(i)
+        rows = max(rows, h)
+    return batches + ([current] if current else [])
+
+
+def evaluate(
+    cases: Sequence[Case],
+    policy: ActorCritic | None = None,
+    *,
+    scripted: str | None = None,
+    greedy: bool = False,
+    torch_seed: int = 0,
+    device: str | torch.device = "cpu",
+    observation: str = "srmt",
+    max_rows: int = 1_000_000,
+) -> list[dict[str, float]]:
+    """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline."""
+    out: list[dict[str, float] | None] = [None] * len(cases)
+    for ids in _batches(cases, max_rows):
+        batch = [cases[i] for i in ids]
+        layouts = [bottleneck_layout(c.length, c.seed, c.max_steps) for c in batch]
+        env = GridEnv(layouts, auto_reset=False, observation=observation, device=device, **ENGINE_SETTINGS)
+        seeds = torch.tensor([episode_seed(c, torch_seed) for c in batch], device=device)
+        if policy is not None:
+            act = policy_act_fn(policy, greedy, seeds)
+            state = policy.initial_state(env.B, env.N, device)
+        else:
+            act = scripted_act_fn(env, scripted, seeds)
+            state = torch.zeros(env.B, env.N, 0, device=device)
+        metrics = run_episodes(env, act, state)
+        for k, i in enumerate(ids):
+            out[i] = {key: float(metrics[key][k]) for key in METRIC_KEYS}
+    return out  # type: ignore[return-value]
+
+
 def evaluate_policy(policy: ActorCritic, env: GridEnv, greedy: bool, seed: int = 0) -> dict[str, torch.Tensor]:
-    generator = torch.Generator(device=env.device).manual_seed(seed)
+    """One episode per environment of an existing engine (sampling seeded per environment index)."""
+    seeds = torch.arange(env.B, device=env.device) + seed * 1_000_003
     state = policy.initial_state(env.B, env.N, env.device)
-    return run_episodes(env, policy_act_fn(policy, greedy, generator), state)
+    return run_episodes(env, policy_act_fn(policy, greedy, seeds), state)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The same episodes inside the real pogema package
+
+
+@torch.no_grad()
+def evaluate_in_pogema(
+    cases: Sequence[Case], policy: ActorCritic, *, greedy: bool = False, torch_seed: int = 0
+) -> list[dict[str, float]]:
+    """Plays each case in a real ``pogema_v0`` environment: pogema moves the agents and reports the
+    metrics; our policy sees the SRMT observation computed from pogema's grid at every step (through
+    a one-environment mirror of our engine, so both backends share one observation code)."""
+    from pogema import GridConfig, pogema_v0
+
+    results = []
+    for case in cases:
+        layout = bottleneck_layout(case.length, case.seed, case.max_steps)
+        gc = GridConfig(
+            map=layout.obstacles.astype(int).tolist(),
+            agents_xy=layout.starts.tolist(),
+            targets_xy=layout.goals[:, 0].tolist(),
+            max_episode_steps=case.max_steps,
+            seed=case.seed,
+            **ENGINE_SETTINGS,
+        )
+        env = pogema_v0(grid_config=gc)
+        env.reset()
+        mirror = GridEnv([layout], auto_reset=False, observation="srmt", **ENGINE_SETTINGS)
+        mirror.reset()
+        seeds = torch.tensor([episode_seed(case, torch_seed)])
+        act = policy_act_fn(policy, greedy, seeds)
+        state = policy.initial_state(1, mirror.N)
+        reset = torch.ones(1, mirror.N, dtype=torch.bool)
+        step = 0
+        while True:
+            _sync_mirror(mirror, env.unwrapped.grid)
+            actions, state = act(mirror.observe(), state, reset, mirror.active, step)
+            _, _, terminated, truncated, infos = env.step(actions[0].tolist())
+            step += 1
+            reset = torch.zeros_like(reset)
+            if all(terminated) or all(truncated):
+                results.append({k: float(v) for k, v in infos[0]["metrics"].items()})
+                break
+    return results
+
+
+def _sync_mirror(mirror: GridEnv, grid) -> None:
+    """Copies pogema's positions, activity and agent board into a one-environment engine."""
+    W = mirror.W
+    pos = np.asarray(grid.positions_xy, dtype=np.int64)
+    mirror.pos = torch.from_numpy(pos[:, 0] * W + pos[:, 1])[None]
+    mirror.active = torch.tensor([[bool(grid.is_active[i]) for i in range(len(pos))]])
+    board = np.asarray(grid.positions, dtype=np.float32).reshape(-1)
+    mirror.board[0, : board.size] = torch.from_numpy(board)

@@ -53,10 +53,23 @@ class ActorCritic(nn.Module):
         return self.actor(y), self.critic(y).squeeze(-1), state
 
     @torch.no_grad()
-    def act(self, obs, state, reset, active, greedy: bool = False, generator: torch.Generator | None = None):
+    def act(
+        self,
+        obs,
+        state,
+        reset,
+        active,
+        greedy: bool = False,
+        generator: torch.Generator | None = None,
+        gumbel: torch.Tensor | None = None,
+    ):
+        """Samples (or, ``greedy``, takes the most likely) actions. ``gumbel`` (B, N, 5) fixes the
+        sample: argmax(logits + gumbel) is a draw from the policy (see ``eval/sampling.py``)."""
         logits, value, state = self(obs, state, reset, active)
         if greedy:
             action = logits.argmax(-1)
+        elif gumbel is not None:
+            action = (torch.log_softmax(logits, -1) + gumbel).argmax(-1)
         else:
             probs = torch.softmax(logits, -1)
             B, N, A = probs.shape
