@@ -54,6 +54,75 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval(args: argparse.Namespace) -> int:
+    import time
+
+    from .checkpoint import load_checkpoint
+    from .eval.results import make_record, write_results
+    from .eval.runner import evaluate, evaluate_in_pogema
+    from .eval.suites import parse_lengths, suite_cases
+    from .ppo.trainer import policy_from_checkpoint, resolve_device
+
+    lengths = parse_lengths(args.lengths) if args.lengths else None
+    suite = "custom" if lengths else args.suite
+    cases = suite_cases(args.suite, lengths)
+    device = resolve_device(args.device)
+    if not args.checkpoint and not args.scripted:
+        raise ValueError("eval: give --checkpoint RUN (one or more) or --scripted NAME")
+    jobs = [("checkpoint", c) for c in args.checkpoint or []] + [("scripted", s) for s in args.scripted or []]
+    records = []
+    for kind, what in jobs:
+        start = time.perf_counter()
+        if kind == "checkpoint":
+            data = load_checkpoint(what, device)
+            policy, cfg = policy_from_checkpoint(data, device)
+            name = args.algorithm or cfg.model.core.upper()
+            meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=cfg.model.core)
+            if args.backend == "pogema":
+                results = evaluate_in_pogema(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed)
+            else:
+                results = evaluate(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed, device=device)
+        else:
+            if args.backend == "pogema":
+                raise ValueError("backend: scripted baselines run on the srmt backend only")
+            name, meta = {"path_following": "PathFollowing", "random": "Random"}.get(what, what), {}
+            results = evaluate(cases, scripted=what, torch_seed=args.torch_seed, device=device)
+        for case, metrics in zip(cases, results):
+            records.append(make_record(metrics, case.length, case.seed, algorithm=name, suite=suite,
+                                       greedy=args.greedy, backend=args.backend, **meta))  # fmt: skip
+        took = time.perf_counter() - start
+        csr = sum(r["CSR"] for r in results) / len(results)
+        isr = sum(r["ISR"] for r in results) / len(results)
+        summary = f"{len(cases)} episodes in {took:.1f} s  CSR {csr:.3f}  ISR {isr:.3f}"
+        print(f"{name:<14} {what}: {summary}", file=sys.stderr)
+    json_path, csv_path = write_results(records, args.out)
+    print(f"wrote {json_path} and {csv_path}", file=sys.stderr)
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from .eval.results import markdown_report, read_results
+
+    compare = tuple(args.compare.split(",")) if args.compare else None
+    if compare is not None and len(compare) != 2:
+        raise ValueError(f"compare: expected two method names like SRMT,RMT, got {args.compare!r}")
+    text = markdown_report(read_results(args.results), compare, args.metric)
+    if args.out:
+        Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from .eval.plots import bars_by_reward, generalisation
+    from .eval.results import read_results
+
+    records = read_results(args.results)
+    for path in bars_by_reward(records, args.out) + generalisation(records, args.out):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,6 +146,28 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     add_config_flags(train)
     train.set_defaults(func=_train)
+    ev = sub.add_parser("eval", help="evaluate checkpoints (and scripted baselines) on a test suite")
+    ev.add_argument("--checkpoint", nargs="+", help="run folders or checkpoint files (several: seeds, methods)")
+    ev.add_argument("--scripted", nargs="+", choices=["path_following", "random"], help="scripted baselines")
+    ev.add_argument("--suite", default="bottleneck-test", help="bottleneck-test | bottleneck-train | bottleneck-quick")
+    ev.add_argument("--lengths", help="custom corridor lengths, e.g. 5,100,1000 (test seeds 0-9, limit 2L+100)")
+    ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
+    ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")
+    ev.add_argument("--backend", choices=["srmt", "pogema"], default="srmt", help="engine that runs the episodes")
+    ev.add_argument("--algorithm", help="name for the records (default: the core's name)")
+    ev.add_argument("--device", default="cpu")
+    ev.add_argument("--out", default="results.json", help="records (JSON list) and a CSV beside it")
+    ev.set_defaults(func=_eval)
+    rep = sub.add_parser("report", help="Markdown table with 95% intervals, and a Wilcoxon test")
+    rep.add_argument("results", nargs="+")
+    rep.add_argument("--compare", help="two methods to test, e.g. SRMT,RMT")
+    rep.add_argument("--metric", default="CSR", help="metric of the paired test")
+    rep.add_argument("--out", help="also write the Markdown here")
+    rep.set_defaults(func=_report)
+    plot = sub.add_parser("plot", help="the paper's figures 2 and 3 as PNG and SVG")
+    plot.add_argument("results", nargs="+")
+    plot.add_argument("--out", default="figures", help="folder for the figures")
+    plot.set_defaults(func=_plot)
     models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
     models.set_defaults(func=_models)
     return parser

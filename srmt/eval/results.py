@@ -1,0 +1,144 @@
+"""Evaluation records in pogema-toolbox's format, their files, and the per-method summaries.
+
+A record: ``{"metrics": {CSR, ISR, SoC, ...}, "env_grid_search": {"map_name", "corridor_length",
+"seed"}, "algorithm": name, ...}`` plus srmt's own keys ``suite``, ``reward``, ``train_seed``,
+``checkpoint``, ``greedy``, ``backend``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .stats import mean_ci, wilcoxon
+
+SUMMARY_METRICS = ("CSR", "ISR", "SoC")
+
+
+def make_record(metrics: dict, length: int, seed: int, **meta) -> dict:
+    return {
+        "metrics": metrics,
+        "env_grid_search": {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed},
+        **meta,
+    }
+
+
+def write_results(records: list[dict], path: str | Path) -> tuple[Path, Path]:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(records, indent=1))
+    tmp.replace(path)
+    csv_path = path.with_suffix(".csv")
+    keys = sorted({k for r in records for k in r["metrics"]})
+    with open(csv_path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["algorithm", "reward", "train_seed", "corridor_length", "seed", *keys])
+        for r in records:
+            g = r["env_grid_search"]
+            w.writerow([r["algorithm"], r.get("reward", ""), r.get("train_seed", ""), g["corridor_length"], g["seed"],
+                        *(r["metrics"].get(k, "") for k in keys)])  # fmt: skip
+    return path, csv_path
+
+
+def read_results(paths: Sequence[str | Path]) -> list[dict]:
+    records = []
+    for p in paths:
+        try:
+            data = json.loads(Path(p).read_text())
+        except FileNotFoundError:
+            raise ValueError(f"results: {p} does not exist") from None
+        except json.JSONDecodeError as err:
+            raise ValueError(f"results: {p} is not JSON ({err.msg} at line {err.lineno})") from None
+        if not isinstance(data, list) or not all(isinstance(r, dict) and "metrics" in r for r in data):
+            raise ValueError(f"results: {p} is not a list of evaluation records")
+        records.extend(data)
+    suites = sorted({str(r.get("suite")) for r in records})
+    if len(suites) > 1:
+        mixed = ", ".join(suites)
+        raise ValueError(f"results: records of different suites mixed ({mixed}); report one suite at a time")
+    return records
+
+
+def _key(r: dict) -> tuple[str, str]:
+    return r["algorithm"], str(r.get("reward", ""))
+
+
+def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS) -> dict:
+    """For each (algorithm, reward) and corridor length (and ``"all"``), each metric's mean and 95%
+    interval over training seeds (each seed's mean over its test episodes first); with a single
+    training seed, over the test episodes."""
+    groups: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in records:
+        L = r["env_grid_search"]["corridor_length"]
+        for where in (L, "all"):
+            groups[_key(r)][where][r.get("train_seed", 0)].append(r)
+    out: dict = {}
+    for key, by_length in groups.items():
+        out[key] = {}
+        for L, by_seed in by_length.items():
+            row = {}
+            for m in metrics:
+                if len(by_seed) > 1:
+                    values = [np.mean([r["metrics"][m] for r in rs]) for rs in by_seed.values()]
+                else:
+                    values = [r["metrics"][m] for rs in by_seed.values() for r in rs]
+                row[m] = mean_ci(values)
+            row["train_seeds"] = len(by_seed)
+            out[key][L] = row
+    return out
+
+
+def paired_test(records: list[dict], a: str, b: str, metric: str = "CSR") -> dict:
+    """Wilcoxon signed-rank test of methods ``a`` vs ``b`` on ``metric``, paired on (length, seed),
+    each pair's values averaged over training seeds."""
+    cells: dict = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        g = r["env_grid_search"]
+        cells[r["algorithm"]][(g["corridor_length"], g["seed"])].append(r["metrics"][metric])
+    for name in (a, b):
+        if name not in cells:
+            raise ValueError(f"compare: no records of algorithm {name!r}; found {', '.join(sorted(cells))}")
+    common = sorted(set(cells[a]) & set(cells[b]))
+    xa = [float(np.mean(cells[a][k])) for k in common]
+    xb = [float(np.mean(cells[b][k])) for k in common]
+    return {"a": a, "b": b, "metric": metric, "pairs": len(common), **wilcoxon(xa, xb)}
+
+
+def markdown_report(records: list[dict], compare: tuple[str, str] | None = None, metric: str = "CSR") -> str:
+    summary = summarize(records)
+    lines = []
+    rewards = sorted({k[1] for k in summary})
+    for reward in rewards:
+        methods = sorted(k for k in summary if k[1] == reward)
+        title = f"reward `{reward}`" if reward else "results"
+        lines.append(f"### {title}\n")
+        head = "| L | " + " | ".join(f"{m[0]} CSR | {m[0]} ISR | {m[0]} SoC" for m in methods) + " |"
+        lines += [head, "|" + "---|" * (1 + 3 * len(methods))]
+        lengths = sorted({L for m in methods for L in summary[m] if L != "all"}) + ["all"]
+        for L in lengths:
+            cells = []
+            for m in methods:
+                row = summary[m].get(L)
+                for name in ("CSR", "ISR", "SoC"):
+                    if row is None:
+                        cells.append("")
+                        continue
+                    mean, lo, hi = row[name]
+                    digits = 0 if name == "SoC" else 2
+                    cells.append(f"{mean:.{digits}f} ± {(hi - lo) / 2:.{digits}f}")
+            lines.append(f"| {L} | " + " | ".join(cells) + " |")
+        seeds = ", ".join(f"{m[0]}: {summary[m]['all']['train_seeds']}" for m in methods)
+        lines.append(f"\nMean ± half-width of the 95% interval; training seeds per method: {seeds}.\n")
+    if compare:
+        t = paired_test(records, compare[0], compare[1], metric)
+        lines.append(
+            f"Wilcoxon signed-rank, {t['a']} vs {t['b']} on {t['metric']} over {t['pairs']} paired episodes "
+            f"({t['n']} non-tied): W = {t['statistic']:.1f}, p = {t['pvalue']:.3g}.\n"
+        )
+    return "\n".join(lines)
