@@ -30,9 +30,10 @@ def list_checkpoints(directory: Path) -> list[Path]:
     return sorted(found, key=lambda p: int(_NAME.match(p.name).group(1)))
 
 
-def save_checkpoint(directory: Path, update: int, payload: dict[str, Any], keep: int) -> Path:
+def save_checkpoint(directory: Path, update: int, payload: dict[str, Any], keep: int, name: str = "") -> Path:
+    """Writes ``ckpt_<update>.pt`` (or ``name``) and keeps the newest ``keep`` numbered ones."""
     directory.mkdir(parents=True, exist_ok=True)
-    path = checkpoint_path(directory, update)
+    path = directory / name if name else checkpoint_path(directory, update)
     tmp = path.with_suffix(".tmp")
     torch.save({"format": FORMAT, "version": VERSION, **payload}, tmp)
     os.replace(tmp, path)

@@ -123,6 +123,37 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _policy_of(checkpoint: str):
+    from .checkpoint import load_checkpoint
+    from .ppo.trainer import policy_from_checkpoint
+
+    return policy_from_checkpoint(load_checkpoint(checkpoint))
+
+
+def _render(args: argparse.Namespace) -> int:
+    from .viz.render import render_episode, write_episode
+
+    if bool(args.checkpoint) == bool(args.scripted):
+        raise ValueError("render: give exactly one of --checkpoint RUN or --scripted NAME")
+    policy, name = None, args.scripted
+    if args.checkpoint:
+        policy, cfg = _policy_of(args.checkpoint)
+        name = cfg.model.core.upper()
+    map_text = None
+    if args.map:
+        try:
+            map_text = Path(args.map).read_text()
+        except FileNotFoundError:
+            raise ValueError(f"map: {args.map} does not exist") from None
+    ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed, map_text=map_text,
+                        max_steps=args.steps, greedy=args.greedy)  # fmt: skip
+    where = args.map or f"bottleneck L={args.length} seed={args.seed}"
+    path = write_episode(ep, args.out, title=f"{name} on {where}")
+    m = ep.metrics
+    print(f"{path}: {ep.frames - 1} steps, CSR {m.get('CSR', float('nan')):.0f}, ISR {m.get('ISR', float('nan')):.2f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -168,6 +199,16 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("results", nargs="+")
     plot.add_argument("--out", default="figures", help="folder for the figures")
     plot.set_defaults(func=_plot)
+    ren = sub.add_parser("render", help="an animated episode as SVG or GIF")
+    ren.add_argument("--checkpoint", help="run folder or checkpoint file")
+    ren.add_argument("--scripted", choices=["path_following", "random"], help="a scripted baseline instead")
+    ren.add_argument("--length", type=int, default=30, help="Bottleneck corridor length")
+    ren.add_argument("--seed", type=int, default=0, help="Bottleneck test seed (instance)")
+    ren.add_argument("--map", help="a POGEMA ASCII map file with agents (a-z) and goals (A-Z) instead")
+    ren.add_argument("--steps", type=int, help="episode limit (default: 2L + 100, or 256 with --map)")
+    ren.add_argument("--greedy", action="store_true")
+    ren.add_argument("--out", default="episode.svg", help="*.svg or *.gif")
+    ren.set_defaults(func=_render)
     models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
     models.set_defaults(func=_models)
     return parser

@@ -40,7 +40,7 @@ class TrainConfig:
     """agent-steps to train for"""
     lr: float = 1.3e-4
     lr_schedule: str = "kl_adaptive"
-    """kl_adaptive (lr / 1.5 when KL > 2 x target, x 1.5 when below half) | constant"""
+    """kl_adaptive (lr / 1.5 when KL > 2 x target, x 1.5 when below half) | constant | linear (to 0)"""
     target_kl: float = 0.008
     lr_min: float = 1e-6
     lr_max: float = 1e-2
@@ -61,6 +61,10 @@ class TrainConfig:
     checkpoint_every: int = 200
     """updates between checkpoints"""
     keep_checkpoints: int = 3
+    eval_every: int = 100
+    """updates between evaluations on the training maps (sampled actions, test seeds 0..eval_seeds-1);
+    the best one is kept as best.pt (0: never)"""
+    eval_seeds: int = 4
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def to_dict(self) -> dict[str, Any]:
@@ -115,6 +119,7 @@ PRESETS["smoke"] = TrainConfig(
     entropy_coef=0.01,
     log_every=50,
     checkpoint_every=100,
+    eval_every=0,
 )
 
 

@@ -16,7 +16,7 @@ import torch
 
 from ..checkpoint import CheckpointError, list_checkpoints, load_checkpoint, save_checkpoint
 from ..config import TrainConfig
-from ..envs.tasks import make_train_env
+from ..envs.tasks import TRAIN_LENGTHS, make_train_env
 from ..models.policy import ActorCritic
 from .gae import gae
 from .loss import ppo_loss
@@ -74,6 +74,7 @@ class Trainer:
         self.policy = ActorCritic(cfg.model).to(self.device)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
         self.lr = cfg.lr
+        self.best: tuple[float, float] = (-1.0, -1.0)
         self.update = 0
         self.agent_steps = 0
         self.sampler = torch.Generator(device=self.device).manual_seed(cfg.seed)
@@ -103,7 +104,13 @@ class Trainer:
             self.agent_steps += self.steps_per_update
             if cfg.lr_schedule == "kl_adaptive":
                 self._adapt_lr(losses["kl"])
-            if self.update % cfg.log_every == 0 or self.update == self.total_updates:
+            elif cfg.lr_schedule == "linear":
+                self._set_lr(cfg.lr * (1.0 - self.update / self.total_updates))
+            last = self.update == self.total_updates
+            evaluated = bool(cfg.eval_every) and (self.update % cfg.eval_every == 0 or last)
+            if evaluated:
+                losses.update(self._evaluate())
+            if self.update % cfg.log_every == 0 or last or evaluated:
                 sps = (self.agent_steps - steps_at_start) / (time.perf_counter() - start)
                 last_log = self._log(losses, sps)
             if self.update % cfg.checkpoint_every == 0 or self.update == self.total_updates:
@@ -158,11 +165,33 @@ class Trainer:
     def _adapt_lr(self, kl: float) -> None:
         cfg = self.cfg
         if kl > 2.0 * cfg.target_kl:
-            self.lr = max(cfg.lr_min, self.lr / 1.5)
+            self._set_lr(max(cfg.lr_min, self.lr / 1.5))
         elif kl < 0.5 * cfg.target_kl:
-            self.lr = min(cfg.lr_max, self.lr * 1.5)
+            self._set_lr(min(cfg.lr_max, self.lr * 1.5))
+
+    def _set_lr(self, lr: float) -> None:
+        self.lr = lr
         for group in self.optimizer.param_groups:
-            group["lr"] = self.lr
+            group["lr"] = lr
+
+    def _evaluate(self) -> dict[str, float]:
+        """Sampled episodes on the training maps; keeps the best policy so far as ``best.pt``."""
+        from ..eval.runner import evaluate
+        from ..eval.suites import Case
+
+        cfg = self.cfg
+        if cfg.task != "bottleneck":
+            return {}
+        cases = [Case(L, s, cfg.episode_steps) for L in TRAIN_LENGTHS for s in range(cfg.eval_seeds)]
+        results = evaluate(cases, self.policy, greedy=False, device=self.device)
+        self.policy.train()
+        csr = sum(r["CSR"] for r in results) / len(results)
+        isr = sum(r["ISR"] for r in results) / len(results)
+        score = (csr, isr)
+        if score > self.best:
+            self.best = score
+            save_checkpoint(self.out, 0, self._payload(), keep=0, name="best.pt")
+        return {"eval_CSR": csr, "eval_ISR": isr}
 
     def _nonfinite(self, what: str) -> str:
         found = list_checkpoints(self.ckpt_dir)
@@ -179,7 +208,8 @@ class Trainer:
         record = {"update": self.update, "agent_steps": self.agent_steps, "charts/sps": sps, "charts/lr": self.lr}
         record.update({f"charts/{k}": v for k, v in episodes.items()})
         record["charts/episodes"] = n_episodes
-        record.update({f"losses/{k}": v for k, v in losses.items() if k != "total"})
+        record.update({f"charts/{k}": v for k, v in losses.items() if k.startswith("eval_")})
+        record.update({f"losses/{k}": v for k, v in losses.items() if k != "total" and not k.startswith("eval_")})
         with open(self.out / "log.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
         self._csv(record)
@@ -203,9 +233,11 @@ class Trainer:
 
     def _csv(self, record: dict) -> None:
         path = self.out / "log.csv"
-        keys = ["update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/reward",
-                "charts/ep_length", "charts/episodes", "losses/policy", "losses/value", "losses/entropy",
-                "losses/approx_kl", "losses/clip_frac", "losses/grad_norm"]  # fmt: skip
+        keys = [
+            "update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/reward",
+            "charts/ep_length", "charts/episodes", "charts/eval_CSR", "charts/eval_ISR", "losses/policy",
+            "losses/value", "losses/entropy", "losses/approx_kl", "losses/kl", "losses/clip_frac", "losses/grad_norm",
+        ]  # fmt: skip
         new = not path.exists()
         with open(path, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
@@ -231,7 +263,10 @@ class Trainer:
     # Checkpoints
 
     def save(self) -> Path:
-        payload = {
+        return save_checkpoint(self.ckpt_dir, self.update, self._payload(), self.cfg.keep_checkpoints)
+
+    def _payload(self) -> dict:
+        return {
             "config": self.cfg.to_json(),
             "model": self.policy.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -240,8 +275,8 @@ class Trainer:
             "lr": self.lr,
             "rng_torch": torch.get_rng_state(),
             "rng_sampler": self.sampler.get_state(),
+            "best_score": list(self.best),
         }
-        return save_checkpoint(self.ckpt_dir, self.update, payload, self.cfg.keep_checkpoints)
 
     def _restore(self, data: dict) -> None:
         self.policy.load_state_dict(data["model"])
@@ -251,6 +286,7 @@ class Trainer:
             group["lr"] = self.lr
         torch.set_rng_state(data["rng_torch"])
         self.sampler.set_state(data["rng_sampler"])
+        self.best = tuple(data.get("best_score", (-1.0, -1.0)))
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict[str, float]:

@@ -1,0 +1,1 @@
+"""Episode recordings and their pictures: animated SVG (no dependencies) and GIF (Pillow)."""

@@ -1,0 +1,66 @@
+"""Recording one episode of one environment: every frame's positions and activity."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..envs.grid import GridEnv
+from ..eval.runner import ActFn
+
+
+@dataclass
+class Episode:
+    obstacles: np.ndarray  # (H, W) bool
+    positions: np.ndarray  # (F, N, 2) row, col per frame (frame 0 = the start)
+    active: np.ndarray  # (F, N) bool
+    goals: np.ndarray  # (N, 2)
+    metrics: dict[str, float]
+    memories: np.ndarray | None = None  # (F - 1, N, D) the core's memory per step, when it has one
+
+    @property
+    def frames(self) -> int:
+        return int(self.positions.shape[0])
+
+
+@torch.no_grad()
+def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: int = 0) -> Episode:
+    """Plays environment 0 of ``env`` (built with ``auto_reset=False``) to its end."""
+    if env.auto_reset:
+        raise ValueError("env: record_episode needs an engine built with auto_reset=False")
+    obs, info = env.reset()
+    n = int(env.exists[0].sum())
+
+    def where() -> np.ndarray:
+        rows, cols = env.rowcol(env.pos[0, :n])
+        return np.stack([rows.cpu().numpy(), cols.cpu().numpy()], 1)
+
+    positions, active, memories = [where()], [env.active[0, :n].cpu().numpy()], []
+    reset = env.exists.clone()
+    step, metrics = 0, {}
+    while True:
+        actions, state = act(obs, state, reset, env.active, step)
+        if memory_dim:
+            memories.append(state[0, :n, :memory_dim].cpu().numpy())
+        obs, _, _, _, info = env.step(actions)
+        step += 1
+        reset = torch.zeros_like(reset)
+        positions.append(where())
+        active.append(env.active[0, :n].cpu().numpy())
+        if bool(info["done"][0]):
+            ep = info["episode"]
+            k = int((ep["env_ids"] == 0).nonzero()[0, 0])
+            metrics = {key: float(v[k]) for key, v in ep.items() if key != "env_ids"}
+            break
+    goal_rows, goal_cols = env.rowcol(env.goal[0, :n])
+    goals = np.stack([goal_rows.cpu().numpy(), goal_cols.cpu().numpy()], 1)
+    return Episode(
+        obstacles=env.layouts[0].obstacles,
+        positions=np.stack(positions),
+        active=np.stack(active),
+        goals=goals,
+        metrics=metrics,
+        memories=np.stack(memories) if memories else None,
+    )

@@ -1,0 +1,56 @@
+"""``srmt render``: one episode of a checkpoint or a scripted baseline, on a Bottleneck instance or
+any POGEMA ASCII map, as an animated SVG or a GIF."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ..envs.grid import GridEnv
+from ..envs.layout import make_layout
+from ..envs.maps import bottleneck_layout
+from ..envs.tasks import ENGINE_SETTINGS, test_episode_steps
+from ..eval.runner import episode_seed, policy_act_fn, scripted_act_fn
+from ..eval.suites import Case
+from .record import Episode, record_episode
+
+
+def render_episode(
+    *,
+    policy=None,
+    scripted: str | None = None,
+    length: int = 30,
+    seed: int = 0,
+    map_text: str | None = None,
+    max_steps: int | None = None,
+    greedy: bool = False,
+    torch_seed: int = 0,
+) -> Episode:
+    if map_text is not None:
+        layout = make_layout(map_text, max_episode_steps=max_steps or 256)
+    else:
+        layout = bottleneck_layout(length, seed, max_steps or test_episode_steps(length))
+    env = GridEnv([layout], auto_reset=False, observation="srmt", **ENGINE_SETTINGS)
+    seeds = torch.tensor([episode_seed(Case(length, seed, layout.max_episode_steps), torch_seed)])
+    if policy is not None:
+        act = policy_act_fn(policy, greedy, seeds)
+        state = policy.initial_state(1, env.N)
+        memory_dim = policy.cfg.hidden if getattr(policy.core, "memory", False) else 0
+    else:
+        act = scripted_act_fn(env, scripted or "path_following", seeds)
+        state, memory_dim = torch.zeros(1, env.N, 0), 0
+    return record_episode(env, act, state, memory_dim)
+
+
+def write_episode(ep: Episode, out: str | Path, title: str = "") -> Path:
+    from .gif import write_gif
+    from .svg import write_svg
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix == ".gif":
+        return write_gif(ep, out)
+    if out.suffix == ".svg":
+        return write_svg(ep, out, title=title)
+    raise ValueError(f"out: {out} must end in .svg or .gif")

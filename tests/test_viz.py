@@ -1,0 +1,43 @@
+"""Episode pictures: the animated SVG and the GIF of a scripted episode."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import torch
+from PIL import Image
+
+from srmt.models import ActorCritic, ModelConfig
+from srmt.viz.render import render_episode, write_episode
+
+SVG = "{http://www.w3.org/2000/svg}"
+
+
+def test_svg_has_one_animated_circle_per_agent_and_every_frame(tmp_path):
+    ep = render_episode(scripted="path_following", length=5, seed=0)
+    assert ep.frames == 111  # path following deadlocks: the episode runs to its limit 2 * 5 + 100
+    root = ET.parse(write_episode(ep, tmp_path / "e.svg")).getroot()
+    agents = [c for c in root.iter(f"{SVG}circle") if c.get("class") == "agent"]
+    assert len(agents) == 2
+    for circle in agents:
+        animations = {a.get("attributeName"): a.get("values").split(";") for a in circle.iter(f"{SVG}animate")}
+        assert set(animations) == {"cx", "cy", "opacity"}
+        assert all(len(v) == ep.frames for v in animations.values())
+    counters = [t for t in root.iter(f"{SVG}text") if t.get("class") == "step"]
+    assert len(counters) == ep.frames and counters[-1].text == f"step {ep.frames - 1}/{ep.frames - 1}"
+
+
+def test_gif_frame_count_and_agent_shown_on_its_arrival_frame(tmp_path):
+    ep = render_episode(scripted="path_following", map_text="a..A\n....\nB..b", max_steps=20)
+    assert ep.metrics["CSR"] == 1.0 and ep.frames == 4  # both walk three cells, no conflict
+    path = write_episode(ep, tmp_path / "e.gif")
+    assert Image.open(path).n_frames == ep.frames
+    svg = ET.parse(write_episode(ep, tmp_path / "e.svg")).getroot()
+    opacity = [a for a in svg.iter(f"{SVG}animate") if a.get("attributeName") == "opacity"][0]
+    assert opacity.get("values").split(";") == ["1", "1", "1", "1"]  # shown on its arrival frame
+
+
+def test_policy_episode_records_memory():
+    torch.manual_seed(0)
+    ep = render_episode(policy=ActorCritic(ModelConfig(core="srmt")), length=3, seed=1)
+    assert ep.memories is not None and ep.memories.shape == (ep.frames - 1, 2, 16)
