@@ -154,6 +154,35 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analyze_memory(args: argparse.Namespace) -> int:
+    from .eval.suites import parse_lengths
+    from .viz.memory import analyze_memory
+
+    policy, cfg = _policy_of(args.checkpoint)
+    lengths = parse_lengths(args.lengths)
+    summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds), title=cfg.model.core.upper())
+    print(
+        f"{summary['steps']} steps: Pearson r = {summary['pearson_r']:.3f} (p = {summary['pearson_p']:.2g}), "
+        f"Spearman rho = {summary['spearman_rho']:.3f} (p = {summary['spearman_p']:.2g}); plot in {args.out}"
+    )
+    return 0
+
+
+def _quickstart(args: argparse.Namespace) -> int:
+    import time
+
+    from .eval.suites import parse_lengths
+    from .quickstart import quickstart
+
+    start = time.perf_counter()
+    cores = tuple(args.cores.split(","))
+    table = quickstart(args.out, steps=args.steps, cores=cores, lengths=tuple(parse_lengths(args.lengths)),
+                       seed=args.seed, eval_every=args.eval_every)  # fmt: skip
+    print(table)
+    print(f"quickstart: done in {time.perf_counter() - start:.0f} s; everything is in {args.out}/", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -209,6 +238,20 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--greedy", action="store_true")
     ren.add_argument("--out", default="episode.svg", help="*.svg or *.gif")
     ren.set_defaults(func=_render)
+    mem = sub.add_parser("analyze-memory", help="memory cosine distance against grid distance of the two agents")
+    mem.add_argument("--checkpoint", required=True)
+    mem.add_argument("--lengths", default="5,10,20,30", help="corridor lengths of the episodes")
+    mem.add_argument("--seeds", type=int, default=10, help="test seeds 0..seeds-1 per length")
+    mem.add_argument("--out", default="memory", help="folder for the plot and the JSON summary")
+    mem.set_defaults(func=_analyze_memory)
+    qs = sub.add_parser("quickstart", help="train SRMT and RMT (sparse reward), evaluate, plot, animate")
+    qs.add_argument("--out", default="quickstart", help="output folder")
+    qs.add_argument("--steps", type=int, default=6_000_000, help="training agent-steps per method")
+    qs.add_argument("--cores", default="srmt,rmt", help="methods to train, comma-separated")
+    qs.add_argument("--lengths", default="5,20,50,100,200", help="test corridor lengths")
+    qs.add_argument("--seed", type=int, default=1)
+    qs.add_argument("--eval-every", type=int, default=100, help="updates between evaluations on the training maps")
+    qs.set_defaults(func=_quickstart)
     models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
     models.set_defaults(func=_models)
     return parser
