@@ -64,15 +64,14 @@ def bench_ours(cfg: EnvBenchConfig, seconds: float, device: str = "cpu", steps: 
     )
     env.reset()
     gen = torch.Generator(device=device).manual_seed(0)
-    for _ in range(5):  # warm-up
+
+    def step():
         env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=device))
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=device))
-        n += 1
+
+    rate = calls_per_second(step, seconds, warmup=5)
     if device != "cpu":
         torch.cuda.synchronize()
-    return n * env.B * env.N / (time.perf_counter() - start)
+    return rate * env.B * env.N
 
 
 def bench_pogema(cfg: EnvBenchConfig, seconds: float, steps: int = 128) -> float | None:
@@ -162,4 +161,37 @@ def run_model_bench(
             print(f"{core:<10} forward+backward {rate:>12,.0f} agent-steps/s", flush=True)
     if as_json:
         print(json.dumps({"bench": "models", "device": device, "envs": envs, "steps": steps, "results": results}))
+    return results
+
+
+def run_train_bench(
+    seconds: float = 10.0, preset_name: str = "bottleneck-sparse", device: str = "cpu", as_json: bool = False
+) -> list[dict]:
+    """End-to-end training agent-steps per second (rollout + update) of every core on a preset."""
+    import tempfile
+    from dataclasses import replace
+
+    from .config import preset
+    from .models import CORES
+    from .ppo.gae import gae
+    from .ppo.trainer import Trainer
+
+    results = []
+    for core in CORES:
+        base = preset(preset_name)
+        cfg = replace(base, device=device, eval_every=0, model=replace(base.model, core=core))
+        with tempfile.TemporaryDirectory() as tmp:
+            trainer = Trainer(cfg, tmp, progress=False)
+
+            def update(t=trainer, c=cfg):
+                r = t.worker.collect(c.rollout)
+                adv, ret = gae(r.reward, r.value, r.ends, r.next_value, c.gamma, c.gae_lambda)
+                t._optimise(r, adv, ret)
+
+            rate = trainer.steps_per_update * calls_per_second(update, seconds, warmup=2)
+        results.append({"core": core, "train_agent_steps_per_s": round(rate)})
+        if not as_json:
+            print(f"{core:<10} training (rollout + update) {rate:>10,.0f} agent-steps/s", flush=True)
+    if as_json:
+        print(json.dumps({"bench": "train", "preset": preset_name, "device": device, "results": results}))
     return results

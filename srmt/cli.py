@@ -14,6 +14,8 @@ def _bench(args: argparse.Namespace) -> int:
         bench.run_env_bench(seconds=args.seconds, device=args.device, as_json=args.json)
     elif args.what == "models":
         bench.run_model_bench(seconds=args.seconds, device=args.device, as_json=args.json)
+    elif args.what == "train":
+        bench.run_train_bench(seconds=args.seconds, device=args.device, as_json=args.json)
     return 0
 
 
@@ -187,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
-    bench.add_argument("what", choices=["env", "models"], help="what to benchmark")
+    bench.add_argument("what", choices=["env", "models", "train"], help="what to benchmark")
     bench.add_argument("--seconds", type=float, default=3.0, help="measuring time per configuration and side")
     bench.add_argument("--device", default="cpu", help="torch device for our side")
     bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
