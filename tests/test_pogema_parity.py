@@ -146,3 +146,28 @@ def test_lifelong_sequences_match_pogema():
     ref = env.unwrapped.get_lifelong_targets_xy(ignore_borders=True)
     for i, seq in enumerate(ref):
         np.testing.assert_array_equal(lay.goals[i, : len(seq)], np.asarray(seq))
+
+
+def test_run_in_pogema_drives_the_real_environment_like_ours():
+    """Any policy of ours runs inside pogema_v0: same actions, same metrics as our engine."""
+    from srmt.envs.pogema_adapter import run_in_pogema
+
+    gc = pogema.GridConfig(size=8, density=0.2, num_agents=4, seed=11, obs_radius=2, collision_system="soft",
+                           on_target="finish", max_episode_steps=40)  # fmt: skip
+    seen = []
+
+    def act(obs, info):
+        seen.append(obs)
+        g = torch.Generator().manual_seed(len(seen))
+        return torch.randint(0, 5, (1, obs.shape[1]), generator=g)
+
+    ref = run_in_pogema(gc, act)[0]
+    ours = env_from_grid_configs([gc], auto_reset=False)
+    obs, _ = ours.reset()
+    for k, pogema_obs in enumerate(seen):
+        torch.testing.assert_close(obs, pogema_obs)
+        g = torch.Generator().manual_seed(k + 1)
+        obs, _, _, _, info = ours.step(torch.randint(0, 5, (1, ours.N), generator=g))
+    ep = info["episode"]
+    for key, value in ref.items():
+        assert float(ep[key][0]) == pytest.approx(value), key
