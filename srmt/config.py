@@ -91,13 +91,11 @@ def _paper(reward: str) -> TrainConfig:
 
 
 def _fast(reward: str) -> TrainConfig:
-    # Half the paper's batch (twice the updates per agent-step), a higher learning rate, and the
-    # KL-adaptive schedule capped at 3e-3. Measured on bottleneck-directional: lr capped at 1e-3
-    # learned nothing visible in 3.4M agent-steps (entropy stayed near uniform); at the reference's
-    # 1e-2 cap sparse runs learned, then collapsed (with sparse rewards most batches carry no signal,
-    # normalised advantages are noise, and Adam at 1e-2 walks the policy away); 3e-3 solved most
-    # episodes within 1.8M agent-steps.
-    return TrainConfig(reward=reward, num_envs=512, lr=1e-3, lr_max=3e-3)
+    # What trains the Bottleneck fastest on a CPU, measured on bottleneck-directional (notes of issue
+    # 5, docs/design.md): half the paper's batch, four minibatches per rollout (so PPO's clip acts on
+    # three of them; with one minibatch an update is a plain gradient step), lr 1e-3 and the
+    # KL-adaptive schedule capped at 3e-3.
+    return TrainConfig(reward=reward, num_envs=512, minibatches=4, lr=1e-3, lr_max=3e-3)
 
 
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")
