@@ -188,7 +188,7 @@ class Trainer:
         csr = sum(r["CSR"] for r in results) / len(results)
         isr = sum(r["ISR"] for r in results) / len(results)
         score = (csr, isr)
-        if score > self.best:
+        if score >= self.best:  # on ties the later (longer-trained) policy wins
             self.best = score
             save_checkpoint(self.out, 0, self._payload(), keep=0, name="best.pt")
         return {"eval_CSR": csr, "eval_ISR": isr}
