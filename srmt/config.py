@@ -91,11 +91,20 @@ def _paper(reward: str) -> TrainConfig:
 
 
 def _fast(reward: str) -> TrainConfig:
-    # What trains the Bottleneck fastest on a CPU, measured on bottleneck-directional (notes of issue
-    # 5, docs/design.md): half the paper's batch, four minibatches per rollout (so PPO's clip acts on
-    # three of them; with one minibatch an update is a plain gradient step), lr 1e-3 and the
-    # KL-adaptive schedule capped at 3e-3.
-    return TrainConfig(reward=reward, num_envs=512, minibatches=4, lr=1e-3, lr_max=3e-3)
+    # What trains the Bottleneck fastest on a CPU, measured on seed 1 (notes of issue 5 and
+    # docs/design.md): half the paper's batch in four minibatches (so PPO's clip acts on three of
+    # them), lr 1e-3 with the KL-adaptive schedule capped at 3e-3, raw (not normalised) advantages and
+    # a small entropy bonus. Normalised advantages turn the many signal-free batches of the sparse
+    # reward into unit-size noise that walks the policy away; raw advantages keep those steps small.
+    return TrainConfig(
+        reward=reward,
+        num_envs=512,
+        minibatches=4,
+        lr=1e-3,
+        lr_max=3e-3,
+        normalize_advantages=False,
+        entropy_coef=0.002,
+    )
 
 
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")
