@@ -80,27 +80,29 @@ def srmt_observation(env) -> torch.Tensor:
        path's end).
     """
     S = 2 * env.r + 1
-    goals = torch.where(env.exists, env.goal, env.cells)
-    goal_plane = torch.zeros(env.B, env.cells + 1, device=env.device).scatter_add_(
-        1, goals, torch.ones_like(goals, dtype=torch.float32)
-    )
-    goal_plane[:, env.cells] = 0.0
-    others = gather_windows(env, goal_plane, env.pos) - goal_marker(env) * inside_window(env, env.goal)[..., None]
     obs = torch.stack(
         [
             path_marker(env) - gather_windows(env, env.obstacles, env.pos),
             gather_windows(env, env.board, env.pos),
-            others.clamp(0.0, 1.0),
+            other_goals_marker(env),
         ],
         dim=2,
     )  # (B, N, 3, S*S)
     return obs.reshape(env.B, env.N, 3, S, S)
 
 
-def inside_window(env, cells: torch.Tensor) -> torch.Tensor:
-    """Whether ``cells`` (B, N) lie inside each agent's window."""
-    W, r = env.W, env.r
-    return ((cells // W - env.pos // W).abs() <= r) & ((cells % W - env.pos % W).abs() <= r)
+def other_goals_marker(env) -> torch.Tensor:
+    """(B, N, S*S): 1 where the goal of another agent of the environment lies in the window. Computed
+    over agent pairs, O(B * N^2): no per-cell plane, which would cost a canvas-sized write per step."""
+    r, S, W = env.r, 2 * env.r + 1, env.W
+    goal, pos = env.goal, env.pos
+    dr = goal[:, None, :] // W - pos[:, :, None] // W  # (B, N_i, N_j): goal of j seen from i
+    dc = goal[:, None, :] % W - pos[:, :, None] % W
+    eye = torch.eye(env.N, dtype=torch.bool, device=env.device)
+    show = (dr.abs() <= r) & (dc.abs() <= r) & env.exists[:, None, :] & ~eye
+    slot = torch.where(show, (dr + r) * S + dc + r, S * S)  # S*S: a dump slot, cut off below
+    out = torch.zeros(env.B, env.N, S * S + 1, device=env.device)
+    return out.scatter_(2, slot, 1.0)[..., : S * S]
 
 
 OBSERVATIONS["srmt"] = srmt_observation

@@ -74,19 +74,18 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor) -> dict[str, tor
     return results
 
 
-def _batches(cases: Sequence[Case], max_cells: int) -> list[list[int]]:
-    """Case indices grouped by corridor length, so short maps are not padded to the longest, with at
-    most ``max_cells`` canvas rows x environments per batch."""
-    order = sorted(range(len(cases)), key=lambda i: cases[i].length)
-    batches, current, rows = [], [], 0
+def _batches(cases: Sequence[Case], spread: float = 2.0) -> list[list[int]]:
+    """Case indices grouped by episode limit, each group's longest limit at most ``spread`` times its
+    shortest: a batch steps until its longest episode ends, so short episodes must not wait for
+    corridors of 1000 cells (nor be padded to them)."""
+    order = sorted(range(len(cases)), key=lambda i: cases[i].max_steps)
+    batches: list[list[int]] = []
     for i in order:
-        h = cases[i].length + 8
-        if current and (len(current) + 1) * max(rows, h) > max_cells:
-            batches.append(current)
-            current, rows = [], 0
-        current.append(i)
-        rows = max(rows, h)
-    return batches + ([current] if current else [])
+        if batches and cases[i].max_steps <= spread * cases[batches[-1][0]].max_steps:
+            batches[-1].append(i)
+        else:
+            batches.append([i])
+    return batches
 
 
 def evaluate(
@@ -98,11 +97,10 @@ def evaluate(
     torch_seed: int = 0,
     device: str | torch.device = "cpu",
     observation: str = "srmt",
-    max_rows: int = 1_000_000,
 ) -> list[dict[str, float]]:
     """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline."""
     out: list[dict[str, float] | None] = [None] * len(cases)
-    for ids in _batches(cases, max_rows):
+    for ids in _batches(cases):
         batch = [cases[i] for i in ids]
         layouts = [bottleneck_layout(c.length, c.seed, c.max_steps) for c in batch]
         env = GridEnv(layouts, auto_reset=False, observation=observation, device=device, **ENGINE_SETTINGS)
