@@ -88,6 +88,8 @@ class GridEnv:
         self.H, self.W = hmax + 2 * obs_radius, wmax + 2 * obs_radius
         self.cells = self.H * self.W
         self.moves = torch.tensor([dr * self.W + dc for dr, dc in MOVES], device=self.device)
+        d = torch.arange(-obs_radius, obs_radius + 1, device=self.device)
+        self.window = (d[:, None] * self.W + d[None, :]).reshape(-1)  # flat offsets of a window, row-major
 
         B, N, dev = self.B, self.N, self.device
         # Obstacles and POGEMA's agent board side by side, so one gather reads both windows. Each
@@ -104,6 +106,7 @@ class GridEnv:
         self.goal_seq = torch.zeros(B, N, self.K, dtype=torch.long, device=dev)
         self.goal_len = torch.ones(B, N, dtype=torch.long, device=dev)
         self.goal_idx = torch.zeros(B, N, dtype=torch.long, device=dev)
+        self.goal = torch.zeros(B, N, dtype=torch.long, device=dev)
         self.exists = torch.zeros(B, N, dtype=torch.bool, device=dev)
         self.active = torch.zeros(B, N, dtype=torch.bool, device=dev)
         self.max_steps = torch.ones(B, dtype=torch.long, device=dev)
@@ -189,6 +192,7 @@ class GridEnv:
         self.max_steps[ids] = init["max_steps"][ids]
         self.active[ids] = init["exists"][ids]
         self.goal_idx[ids] = 0
+        self._update_goal()
         self.t[ids] = 0
         self.arrival_step[ids] = 0
         self.arrivals[ids] = 0
@@ -217,10 +221,9 @@ class GridEnv:
     # -----------------------------------------------------------------------------------------
     # Public API
 
-    @property
-    def goal(self) -> torch.Tensor:
-        """Current goal of each agent, flat canvas index (B, N)."""
-        return self.goal_seq.gather(2, self.goal_idx[..., None]).squeeze(2)
+    def _update_goal(self) -> None:
+        """``self.goal`` (B, N): the current goal of each agent, a flat canvas index."""
+        self.goal = self.goal_seq.gather(2, self.goal_idx[..., None]).squeeze(2)
 
     def rowcol(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Canvas flat index -> (row, col) in map coordinates (without the border)."""
@@ -286,6 +289,7 @@ class GridEnv:
             self.occ.scatter_(1, hidden, -1)
         elif self.on_target == "restart":
             self.goal_idx = torch.where(arrived, (self.goal_idx + 1) % self.goal_len, self.goal_idx)
+            self._update_goal()
             if self.paths is not None:
                 self.paths.refresh(*arrived.nonzero(as_tuple=True))
 

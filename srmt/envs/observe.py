@@ -8,16 +8,9 @@ from collections.abc import Callable
 import torch
 
 
-def window_offsets(env) -> torch.Tensor:
-    """Flat canvas offsets of a (2r+1)^2 window around a cell, row-major: (S*S,)."""
-    r, W = env.r, env.W
-    d = torch.arange(-r, r + 1, device=env.device)
-    return (d[:, None] * W + d[None, :]).reshape(-1)
-
-
 def gather_windows(env, plane: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
     """Windows of ``plane`` (B, cells[+1]) around ``centres`` (B, N) -> (B, N, S*S)."""
-    idx = centres[:, :, None] + window_offsets(env)  # (B, N, S*S)
+    idx = centres[:, :, None] + env.window  # (B, N, S*S)
     B, N, SS = idx.shape
     return plane.gather(1, idx.reshape(B, N * SS)).reshape(B, N, SS)
 
@@ -36,7 +29,7 @@ def goal_marker(env) -> torch.Tensor:
 def pogema_observation(env) -> torch.Tensor:
     """POGEMA's default observation: obstacles, agents (POGEMA's board), own goal marker."""
     S, plane = 2 * env.r + 1, env.cells + 1
-    off = window_offsets(env)
+    off = env.window
     # One gather for all three channels: obstacles, board, and the board's (zero) sink for channel 2.
     off3 = torch.stack([off, off + plane, off])  # (3, S*S)
     idx = env.pos[:, :, None, None] + off3  # (B, N, 3, S*S)
