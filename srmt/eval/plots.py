@@ -45,6 +45,8 @@ def bars_by_reward(records: list[dict], out: str | Path) -> list[Path]:
                 yerr = [[e[0][0] for e in errs], [e[1][0] for e in errs]]
                 ax.bar(xs, ys, width, yerr=yerr, capsize=3, label=method)
         ax.set_xticks(range(len(rewards)), [r or "-" for r in rewards], rotation=15)
+        if metric != "SoC":
+            ax.set_ylim(0, 1.05)
         ax.set_title(f"{metric} ({note})")
     axes[0].legend(fontsize=8)
     fig.suptitle("Bottleneck: scores by reward (mean over test episodes, 95% interval)")
@@ -68,6 +70,8 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
                 (line,) = ax.plot(Ls, mean, marker=".", label=key[0])
                 ax.fill_between(Ls, lo, hi, alpha=0.2, color=line.get_color())
             ax.set_xscale("log")
+            if metric != "SoC":
+                ax.set_ylim(-0.03, 1.03)
             ax.set_xlabel("corridor length")
             ax.set_title(f"{metric} ({note}), reward {reward or '-'}")
         row_axes[0].legend(fontsize=8)
