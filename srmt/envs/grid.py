@@ -20,6 +20,8 @@ import torch
 
 from .collisions import COLLISION_SYSTEMS, Moves
 from .layout import Layout
+from .metrics import episode_metrics
+from .observe import NEEDS_PATHS, OBSERVATIONS
 from .paths import PathFields
 from .rewards import NEEDS_PATHS as REWARD_NEEDS_PATHS
 from .rewards import REWARDS, RewardInputs
@@ -67,8 +69,6 @@ class GridEnv:
             raise ValueError("layouts: need at least one environment")
         self.collision_system = _choice("collision_system", collision_system, tuple(COLLISION_SYSTEMS))
         self.on_target = _choice("on_target", on_target, ON_TARGET)
-        from .observe import NEEDS_PATHS, OBSERVATIONS  # late import: observers read the engine's state
-
         self.observation = _choice("observation", observation, tuple(OBSERVATIONS))
         self._observe = OBSERVATIONS[observation]
         self.reward = _choice("reward", reward, tuple(REWARDS))
@@ -299,8 +299,6 @@ class GridEnv:
         obs = self.observe()
         info: dict = {"active": self.active, "done": done}
         if bool(done.any()):
-            from .metrics import episode_metrics
-
             info["episode"] = episode_metrics(self, done)
             if self.auto_reset:
                 info["final_obs"] = obs
