@@ -105,12 +105,14 @@ def fake_records():
 def test_records_report_and_plots(tmp_path):
     from srmt.eval.plots import bars_by_reward, generalisation
 
-    records = fake_records()
+    records = fake_records() + [make_record({"CSR": 0.0, "ISR": 0.0, "SoC": 200.0}, 5, s, algorithm="Random",
+                                            suite="custom") for s in range(3)]  # fmt: skip
     json_path, csv_path = write_results(records, tmp_path / "r.json")
     assert read_results([json_path]) == records
     assert csv_path.read_text().splitlines()[0].startswith("algorithm,reward,train_seed,corridor_length,seed")
     text = markdown_report(records, ("SRMT", "RMT"))
     assert "SRMT CSR" in text and "RMT CSR" in text and "Wilcoxon" in text and "| all |" in text
+    assert text.count("### ") == 1 and "Random CSR" in text  # a scripted floor joins the reward's table
     assert paired_test(records, "SRMT", "RMT")["pairs"] == 20
     paths = bars_by_reward(records, tmp_path / "fig") + generalisation(records, tmp_path / "fig")
     assert all(p.exists() and p.stat().st_size > 1000 for p in paths)

@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .results import summarize  # noqa: E402
+from .results import summarize, tables  # noqa: E402
 
 METRICS = (("CSR", "higher is better"), ("ISR", "higher is better"), ("SoC", "lower is better"))
 
@@ -57,11 +57,11 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
     """Fig. 3: CSR, ISR and SoC against corridor length (log axis), one line and 95% band per method,
     one row per reward."""
     summary = summarize(records)
-    rewards = sorted({k[1] for k in summary})
-    fig, axes = plt.subplots(len(rewards), 3, figsize=(13, 3.4 * len(rewards)), squeeze=False)
-    for row_axes, reward in zip(axes, rewards):
+    rows = tables(summary)
+    fig, axes = plt.subplots(len(rows), 3, figsize=(13, 3.4 * len(rows)), squeeze=False)
+    for row_axes, (reward, methods) in zip(axes, rows):
         for ax, (metric, note) in zip(row_axes, METRICS):
-            for key in sorted(k for k in summary if k[1] == reward):
+            for key in methods:
                 by_length = summary[key]
                 Ls = sorted(L for L in by_length if L != "all")
                 mean = [by_length[L][metric][0] for L in Ls]

@@ -110,12 +110,18 @@ def paired_test(records: list[dict], a: str, b: str, metric: str = "CSR") -> dic
     return {"a": a, "b": b, "metric": metric, "pairs": len(common), **wilcoxon(xa, xb)}
 
 
+def tables(summary: dict) -> list[tuple[str, list[tuple[str, str]]]]:
+    """(reward, methods) per table: one table per training reward; methods without a reward (the
+    scripted baselines) join every table as its floor."""
+    rewards = sorted({k[1] for k in summary if k[1]}) or [""]
+    floor = sorted(k for k in summary if not k[1])
+    return [(r, sorted(k for k in summary if k[1] == r) + (floor if r else [])) for r in rewards]
+
+
 def markdown_report(records: list[dict], compare: tuple[str, str] | None = None, metric: str = "CSR") -> str:
     summary = summarize(records)
     lines = []
-    rewards = sorted({k[1] for k in summary})
-    for reward in rewards:
-        methods = sorted(k for k in summary if k[1] == reward)
+    for reward, methods in tables(summary):
         title = f"reward `{reward}`" if reward else "results"
         lines.append(f"### {title}\n")
         head = "| L | " + " | ".join(f"{m[0]} CSR | {m[0]} ISR | {m[0]} SoC" for m in methods) + " |"
