@@ -3,6 +3,7 @@ and write the table, the generalisation plot, an animation per method and the ch
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from dataclasses import replace
@@ -40,6 +41,9 @@ def quickstart(
         cfg = preset(f"bottleneck-{reward}")
         cfg = replace(cfg, seed=seed, total_steps=steps, eval_every=eval_every, model=replace(cfg.model, core=core))
         run = out / "runs" / core
+        if run.exists():  # the quickstart's own folder from an earlier call: start over
+            print(f"quickstart: replacing the earlier run in {run}", file=sys.stderr)
+            shutil.rmtree(run)
         start = time.perf_counter()
         print(f"quickstart: training {core.upper()} ({reward} reward, {steps:,} agent-steps) -> {run}", file=sys.stderr)
         Trainer(cfg, run, progress=progress).run()

@@ -99,6 +99,14 @@ def test_checkpoints_atomic_kept_and_resumable(tmp_path):
     torch.testing.assert_close(resumed.optimizer.param_groups[0]["lr"], cfg.lr)
 
 
+def test_a_fresh_run_never_overwrites_an_existing_one(tmp_path):
+    run = tmp_path / "run"
+    cfg = smoke(tmp_path, total_steps=64 * 8 * 2, checkpoint_every=2)
+    Trainer(cfg, run, progress=False).run()
+    with pytest.raises(ValueError, match="already holds a run; continue it with --resume"):
+        Trainer(cfg, run, progress=False)
+
+
 def test_resume_refuses_another_model(tmp_path):
     run = tmp_path / "run"
     cfg = smoke(tmp_path, total_steps=64 * 8 * 2, checkpoint_every=2)

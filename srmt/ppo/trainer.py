@@ -53,6 +53,8 @@ class Trainer:
         self.out = Path(out)
         self.ckpt_dir = self.out / "checkpoints"
         self.progress = progress
+        if not resume and list_checkpoints(self.ckpt_dir):
+            raise ValueError(f"out: {self.out} already holds a run; continue it with --resume or pick another --out")
         if resume:
             found = list_checkpoints(self.ckpt_dir)
             if not found:
