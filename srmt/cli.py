@@ -195,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     bench.set_defaults(func=_bench)
     from .config import PRESETS, add_config_flags
+    from .envs.tasks import QUICK_LENGTHS
 
     train = sub.add_parser(
         "train",
@@ -250,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     qs.add_argument("--out", default="quickstart", help="output folder")
     qs.add_argument("--steps", type=int, default=6_000_000, help="training agent-steps per method")
     qs.add_argument("--cores", default="srmt,rmt", help="methods to train, comma-separated")
-    qs.add_argument("--lengths", default="5,20,50,100,200", help="test corridor lengths")
+    qs.add_argument("--lengths", default=",".join(map(str, QUICK_LENGTHS)), help="test corridor lengths")
     qs.add_argument("--seed", type=int, default=1)
     qs.add_argument("--eval-every", type=int, default=100, help="updates between evaluations on the training maps")
     qs.set_defaults(func=_quickstart)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from .checkpoint import load_checkpoint
 from .config import preset
+from .envs.tasks import QUICK_LENGTHS
 from .eval.plots import generalisation
 from .eval.results import make_record, markdown_report, write_results
 from .eval.runner import evaluate
@@ -18,7 +19,6 @@ from .eval.suites import suite_cases
 from .ppo.trainer import Trainer, policy_from_checkpoint
 from .viz.render import render_episode, write_episode
 
-QUICK_LENGTHS = (5, 20, 50, 100, 200)
 ANIMATION_LENGTH = 50
 
 

@@ -1,7 +1,6 @@
-"""Scripted policies, the floor of every table: shortest-path following and random moves.
-
-Both read the engine directly (they are not learned, and see the whole map like POGEMA's A* agent).
-"""
+"""Scripted shortest-path following, a floor for every table (the random floor draws from the
+evaluation's per-episode streams, see ``eval/runner.py``). It reads the engine directly: it is not
+learned and sees the whole map, like POGEMA's A* agent."""
 
 from __future__ import annotations
 
@@ -23,10 +22,3 @@ def path_following_actions(env: GridEnv) -> torch.Tensor:
     for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
         actions = torch.where(delta == d, action, actions)
     return actions
-
-
-def random_actions(env: GridEnv, generator: torch.Generator | None = None) -> torch.Tensor:
-    return torch.randint(0, 5, (env.B, env.N), generator=generator, device=env.device)
-
-
-SCRIPTED = {"path_following": lambda env, gen: path_following_actions(env), "random": random_actions}

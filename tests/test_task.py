@@ -71,7 +71,8 @@ def test_map_sets():
     assert len(TEST_LENGTHS) == 58 and TEST_LENGTHS[-1] == 1000
     assert map_set("bottleneck-test").episode_steps(1000) == 2100
     assert map_set("bottleneck-train").episode_steps(5) == 512
-    with pytest.raises(ValueError, match="valid: bottleneck-train, bottleneck-test"):
+    assert len(MAP_SETS["bottleneck-quick"].lengths) == 5
+    with pytest.raises(ValueError, match="valid: bottleneck-test, bottleneck-train, bottleneck-quick"):
         map_set("maze")
 
 
@@ -231,7 +232,7 @@ def test_unknown_reward_lists_valid_names():
 
 
 def test_path_following_deadlocks_in_the_corridor():
-    env, cases = bottleneck_eval_env([3, 12, 30], seeds=range(3))
+    env = bottleneck_eval_env([(L, s, 2 * L + 100) for L in (3, 12, 30) for s in range(3)])
     env.reset()
     for _ in range(200):
         _, _, _, _, info = env.step(path_following_actions(env))

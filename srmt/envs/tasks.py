@@ -33,15 +33,19 @@ def test_episode_steps(length: int) -> int:
 class MapSet:
     name: str
     lengths: tuple[int, ...]
-    seeds: tuple[int, ...]
+    seeds: tuple[int, ...] = TEST_SEEDS
+    episode_limit: int | None = None
+    """a fixed episode limit, or None for the test protocol's 2L + 100"""
 
     def episode_steps(self, length: int) -> int:
-        return TRAIN_EPISODE_STEPS if self.name == "bottleneck-train" else test_episode_steps(length)
+        return self.episode_limit or test_episode_steps(length)
 
 
+QUICK_LENGTHS = (5, 20, 50, 100, 200)
 MAP_SETS = {
-    "bottleneck-train": MapSet("bottleneck-train", TRAIN_LENGTHS, TEST_SEEDS),
-    "bottleneck-test": MapSet("bottleneck-test", TEST_LENGTHS, TEST_SEEDS),
+    "bottleneck-test": MapSet("bottleneck-test", TEST_LENGTHS),
+    "bottleneck-train": MapSet("bottleneck-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS),
+    "bottleneck-quick": MapSet("bottleneck-quick", QUICK_LENGTHS),
 }
 INSTANCES = ("fresh", "fixed")
 ENGINE_SETTINGS = dict(collision_system="block_both", on_target="finish", obs_radius=2)
@@ -87,23 +91,18 @@ def bottleneck_train_env(
 
 
 def bottleneck_eval_env(
-    lengths: Sequence[int],
-    seeds: Sequence[int] = TEST_SEEDS,
+    cases: Sequence[tuple[int, int, int]],
     *,
-    episode_steps=test_episode_steps,
     observation: str = "srmt",
     reward: str = "sparse",
     device: str | torch.device = "cpu",
-) -> tuple[GridEnv, list[tuple[int, int]]]:
-    """One environment per (length, seed), each run once (no auto-reset). Returns the engine and the
-    (length, seed) of each environment."""
-    for L in lengths:
+) -> GridEnv:
+    """One environment per ``(length, seed, episode limit)`` case, each run once (no auto-reset)."""
+    for L, _, _ in cases:
         if not isinstance(L, (int, np.integer)) or L < 1:
             raise ValueError(f"length: the corridor length must be an integer >= 1, got {L!r}")
-    cases = [(int(L), int(s)) for L in lengths for s in seeds]
-    layouts = [bottleneck_layout(L, s, episode_steps(L)) for L, s in cases]
-    env = GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **ENGINE_SETTINGS)
-    return env, cases
+    layouts = [bottleneck_layout(int(L), int(s), int(steps)) for L, s, steps in cases]
+    return GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **ENGINE_SETTINGS)
 
 
 CORRIDOR = "a...A"

@@ -9,8 +9,7 @@ import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
-from ..envs.maps import bottleneck_layout
-from ..envs.tasks import ENGINE_SETTINGS
+from ..envs.tasks import ENGINE_SETTINGS, bottleneck_eval_env
 from ..models.policy import NUM_ACTIONS, ActorCritic
 from .sampling import gumbel_noise
 from .suites import Case
@@ -102,8 +101,7 @@ def evaluate(
     out: list[dict[str, float] | None] = [None] * len(cases)
     for ids in _batches(cases):
         batch = [cases[i] for i in ids]
-        layouts = [bottleneck_layout(c.length, c.seed, c.max_steps) for c in batch]
-        env = GridEnv(layouts, auto_reset=False, observation=observation, device=device, **ENGINE_SETTINGS)
+        env = bottleneck_eval_env(batch, observation=observation, device=device)
         seeds = torch.tensor([episode_seed(c, torch_seed) for c in batch], device=device)
         if policy is not None:
             act = policy_act_fn(policy, greedy, seeds)
@@ -139,7 +137,9 @@ def evaluate_in_pogema(
 
     results = []
     for case in cases:
-        layout = bottleneck_layout(case.length, case.seed, case.max_steps)
+        mirror = bottleneck_eval_env([case])
+        mirror.reset()
+        layout = mirror.layouts[0]
         gc = GridConfig(
             map=layout.obstacles.astype(int).tolist(),
             agents_xy=layout.starts.tolist(),
@@ -150,8 +150,6 @@ def evaluate_in_pogema(
         )
         env = pogema_v0(grid_config=gc)
         env.reset()
-        mirror = GridEnv([layout], auto_reset=False, observation="srmt", **ENGINE_SETTINGS)
-        mirror.reset()
         seeds = torch.tensor([episode_seed(case, torch_seed)])
         act = policy_act_fn(policy, greedy, seeds)
         state = policy.initial_state(1, mirror.N)

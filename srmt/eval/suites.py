@@ -5,21 +5,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import NamedTuple
 
-from ..envs.tasks import TEST_LENGTHS, TEST_SEEDS, TRAIN_EPISODE_STEPS, TRAIN_LENGTHS, test_episode_steps
+from ..envs.tasks import MAP_SETS, TEST_SEEDS, test_episode_steps
 
 
 class Case(NamedTuple):
     length: int
     seed: int
     max_steps: int
-
-
-QUICK_LENGTHS = (5, 20, 50, 100, 200)
-SUITES = {
-    "bottleneck-test": lambda: [Case(L, s, test_episode_steps(L)) for L in TEST_LENGTHS for s in TEST_SEEDS],
-    "bottleneck-train": lambda: [Case(L, s, TRAIN_EPISODE_STEPS) for L in TRAIN_LENGTHS for s in TEST_SEEDS],
-    "bottleneck-quick": lambda: [Case(L, s, test_episode_steps(L)) for L in QUICK_LENGTHS for s in TEST_SEEDS],
-}
 
 
 def parse_lengths(text: str) -> list[int]:
@@ -33,9 +25,10 @@ def parse_lengths(text: str) -> list[int]:
 
 
 def suite_cases(name: str, lengths: Sequence[int] | None = None, seeds: Sequence[int] = TEST_SEEDS) -> list[Case]:
-    """A named suite, or the test protocol on custom ``lengths`` (name ``custom``)."""
+    """A named map set's cases, or the test protocol on custom ``lengths`` (name ``custom``)."""
     if lengths is not None:
         return [Case(int(L), int(s), test_episode_steps(int(L))) for L in lengths for s in seeds]
-    if name not in SUITES:
-        raise ValueError(f"suite: unknown name {name!r}; valid: {', '.join(SUITES)} (or --lengths)")
-    return SUITES[name]()
+    if name not in MAP_SETS:
+        raise ValueError(f"suite: unknown name {name!r}; valid: {', '.join(MAP_SETS)} (or --lengths)")
+    ms = MAP_SETS[name]
+    return [Case(L, s, ms.episode_steps(L)) for L in ms.lengths for s in ms.seeds]
