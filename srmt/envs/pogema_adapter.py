@@ -14,7 +14,14 @@ import numpy as np
 import torch
 
 from .grid import GridEnv
-from .layout import Layout, lifelong_goal_sequences, make_layout, random_obstacles, random_starts_goals
+from .layout import (
+    Layout,
+    as_obstacles,
+    lifelong_goal_sequences,
+    make_layout,
+    random_obstacles,
+    random_starts_goals,
+)
 
 
 def _get(gc, name):
@@ -32,11 +39,7 @@ def layout_from_grid_config(gc) -> Layout:
     if grid_map is None:
         obstacles = random_obstacles(_get(gc, "height"), _get(gc, "width"), _get(gc, "density"), seed)
     else:
-        obstacles = np.asarray(grid_map, dtype=bool) if not isinstance(grid_map, str) else None
-        if obstacles is None:
-            from .layout import parse_ascii
-
-            obstacles = parse_ascii(grid_map)[0]
+        obstacles = as_obstacles(grid_map)
     obstacles = obstacles.copy()
     n = _get(gc, "num_agents")
     agents_xy, targets_xy = _get(gc, "agents_xy"), _get(gc, "targets_xy")
