@@ -66,15 +66,15 @@ class ActorCritic(nn.Module):
         """Samples (or, ``greedy``, takes the most likely) actions. ``gumbel`` (B, N, 5) fixes the
         sample: argmax(logits + gumbel) is a draw from the policy (see ``eval/sampling.py``)."""
         logits, value, state = self(obs, state, reset, active)
+        log_probs = torch.log_softmax(logits, -1)  # (B, N, 5)
         if greedy:
-            action = logits.argmax(-1)
+            action = log_probs.argmax(-1)
         elif gumbel is not None:
-            action = (torch.log_softmax(logits, -1) + gumbel).argmax(-1)
+            action = (log_probs + gumbel).argmax(-1)
         else:
-            probs = torch.softmax(logits, -1)
-            B, N, A = probs.shape
-            action = torch.multinomial(probs.reshape(B * N, A), 1, generator=generator).reshape(B, N)
-        log_prob = torch.log_softmax(logits, -1).gather(-1, action[..., None]).squeeze(-1)
+            B, N, A = log_probs.shape
+            action = torch.multinomial(log_probs.exp().reshape(B * N, A), 1, generator=generator).reshape(B, N)
+        log_prob = log_probs.gather(-1, action[..., None]).squeeze(-1)
         return ActOutput(action, log_prob, value, state)
 
     def evaluate(self, obs, actions, state, reset, active):

@@ -17,6 +17,8 @@ import torch
 from ..checkpoint import CheckpointError, list_checkpoints, load_checkpoint, save_checkpoint
 from ..config import TrainConfig
 from ..envs.tasks import TRAIN_LENGTHS, make_train_env
+from ..eval.runner import evaluate
+from ..eval.suites import Case
 from ..models.policy import ActorCritic
 from .gae import gae
 from .loss import ppo_loss
@@ -178,9 +180,6 @@ class Trainer:
 
     def _evaluate(self) -> dict[str, float]:
         """Sampled episodes on the training maps; keeps the best policy so far as ``best.pt``."""
-        from ..eval.runner import evaluate
-        from ..eval.suites import Case
-
         cfg = self.cfg
         if cfg.task != "bottleneck":
             return {}
