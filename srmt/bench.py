@@ -93,7 +93,15 @@ def bench_pogema(cfg: EnvBenchConfig, seconds: float, steps: int = 128) -> float
     return n * n_agents / (time.perf_counter() - start)
 
 
-def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = False) -> list[dict]:
+def _header(bench: str, device: str, load: int, **extra) -> dict:
+    """What every ``--json`` result starts with: the conditions of the measurement."""
+    import os
+
+    return {"bench": bench, "device": device, "torch_threads": torch.get_num_threads(), "load": load,
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "(unset)"), **extra}  # fmt: skip
+
+
+def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = False, load: int = 0) -> list[dict]:
     results = []
     for cfg in ENV_BENCHES:
         ours = bench_ours(cfg, seconds, device)
@@ -110,8 +118,7 @@ def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = Fal
             ref_s = "pogema not installed" if ref is None else f"pogema {ref:>12,.0f}   ratio {ours / ref:6.1f}x"
             print(f"{cfg.name:<55} srmt(B={cfg.batch}) {ours:>12,.0f}   {ref_s}", flush=True)
     if as_json:
-        info = {"bench": "env", "device": device, "torch_threads": torch.get_num_threads()}
-        print(json.dumps({**info, "results": results}))
+        print(json.dumps({**_header("env", device, load), "results": results}))
     return results
 
 
@@ -132,14 +139,20 @@ def _fwd_bwd(policy, obs, actions, state, reset, active) -> None:
 
 
 def run_model_bench(
-    seconds: float = 2.0, envs: int = 256, steps: int = 8, device: str = "cpu", as_json: bool = False
+    seconds: float = 2.0,
+    envs: int = 256,
+    steps: int = 8,
+    device: str = "cpu",
+    as_json: bool = False,
+    load: int = 0,
+    cores: tuple[str, ...] | None = None,
 ) -> list[dict]:
     """Forward + backward of ``ActorCritic.evaluate`` over (steps, envs, 2 agents) per core, bottleneck
     size: training-side agent-steps per second of the model alone."""
     from .models import CORES, ActorCritic, ModelConfig
 
     results = []
-    for core in CORES:
+    for core in cores or tuple(CORES):
         torch.manual_seed(0)
         policy = ActorCritic(ModelConfig(core=core)).to(device)
         obs = torch.randn(steps, envs, 2, 3, 5, 5, device=device)
@@ -160,12 +173,17 @@ def run_model_bench(
         if not as_json:
             print(f"{core:<10} forward+backward {rate:>12,.0f} agent-steps/s", flush=True)
     if as_json:
-        print(json.dumps({"bench": "models", "device": device, "envs": envs, "steps": steps, "results": results}))
+        print(json.dumps({**_header("models", device, load, envs=envs, steps=steps), "results": results}))
     return results
 
 
 def run_train_bench(
-    seconds: float = 10.0, preset_name: str = "bottleneck-sparse", device: str = "cpu", as_json: bool = False
+    seconds: float = 10.0,
+    preset_name: str = "bottleneck-sparse",
+    device: str = "cpu",
+    as_json: bool = False,
+    load: int = 0,
+    cores: tuple[str, ...] | None = None,
 ) -> list[dict]:
     """End-to-end training agent-steps per second (rollout + update) of every core on a preset."""
     import tempfile
@@ -173,25 +191,18 @@ def run_train_bench(
 
     from .config import preset
     from .models import CORES
-    from .ppo.gae import gae
     from .ppo.trainer import Trainer
 
     results = []
-    for core in CORES:
+    for core in cores or tuple(CORES):
         base = preset(preset_name)
         cfg = replace(base, device=device, eval_every=0, model=replace(base.model, core=core))
         with tempfile.TemporaryDirectory() as tmp:
             trainer = Trainer(cfg, tmp, progress=False)
-
-            def update(t=trainer, c=cfg):
-                r = t.worker.collect(c.rollout)
-                adv, ret = gae(r.reward, r.value, r.ends, r.next_value, c.gamma, c.gae_lambda)
-                t._optimise(r, adv, ret)
-
-            rate = trainer.steps_per_update * calls_per_second(update, seconds, warmup=2)
+            rate = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=2)
         results.append({"core": core, "train_agent_steps_per_s": round(rate)})
         if not as_json:
             print(f"{core:<10} training (rollout + update) {rate:>10,.0f} agent-steps/s", flush=True)
     if as_json:
-        print(json.dumps({"bench": "train", "preset": preset_name, "device": device, "results": results}))
+        print(json.dumps({**_header("train", device, load, preset=preset_name), "results": results}))
     return results

@@ -9,14 +9,28 @@ from pathlib import Path
 
 def _bench(args: argparse.Namespace) -> int:
     from . import bench
+    from .threads import busy_load, set_threads
 
-    if args.what == "env":
-        bench.run_env_bench(seconds=args.seconds, device=args.device, as_json=args.json)
-    elif args.what == "models":
-        bench.run_model_bench(seconds=args.seconds, device=args.device, as_json=args.json)
-    elif args.what == "train":
-        bench.run_train_bench(seconds=args.seconds, device=args.device, as_json=args.json)
+    if args.load < 0:
+        raise ValueError(f"load: expected 0 or more busy processes, got {args.load}")
+    run = {"env": bench.run_env_bench, "models": bench.run_model_bench, "train": bench.run_train_bench}[args.what]
+    kwargs = dict(seconds=args.seconds, device=args.device, as_json=args.json, load=args.load)
+    if args.what != "env":
+        kwargs["cores"] = _cores(args.cores)
+    with busy_load(args.load):
+        set_threads(args.threads)  # after the load started, so an adaptive count sees it
+        run(**kwargs)
     return 0
+
+
+def _cores(text: str | None) -> tuple[str, ...]:
+    from .models import CORES
+
+    cores = tuple(c for c in (text or ",".join(CORES)).split(",") if c)
+    unknown = [c for c in cores if c not in CORES]
+    if unknown or not cores:
+        raise ValueError(f"cores: unknown {', '.join(unknown) or '(none given)'}; valid: {', '.join(CORES)}")
+    return cores
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -193,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=3.0, help="measuring time per configuration and side")
     bench.add_argument("--device", default="cpu", help="torch device for our side")
     bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    bench.add_argument("--load", type=int, default=0, help="busy-loop processes competing for the CPU meanwhile")
+    bench.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: adapt to the load)")
+    bench.add_argument("--cores", help="models and train: cores to measure, comma-separated (default: all)")
     bench.set_defaults(func=_bench)
     from .config import PRESETS, add_config_flags
     from .envs.tasks import QUICK_LENGTHS

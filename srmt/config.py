@@ -31,7 +31,8 @@ class TrainConfig:
     device: str = "auto"
     """cpu | cuda | auto"""
     threads: int = 0
-    """torch CPU threads (0: torch's default)"""
+    """torch CPU threads (0: adapt to the load, re-read every few seconds: all cores when the machine is idle,
+    fewer when other processes keep cores busy; see srmt/threads.py)"""
     num_envs: int = 256
     """environments stepped together (2 agents each on the Bottleneck)"""
     rollout: int = 8

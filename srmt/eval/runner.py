@@ -11,6 +11,7 @@ import torch
 from ..envs.grid import GridEnv
 from ..envs.tasks import ENGINE_SETTINGS, bottleneck_eval_env
 from ..models.policy import NUM_ACTIONS, ActorCritic
+from ..threads import adapt_threads
 from .sampling import gumbel_noise
 from .suites import Case
 
@@ -59,6 +60,7 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor) -> dict[str, tor
     recorded = torch.zeros(env.B, dtype=torch.bool, device=env.device)
     step = 0
     while not bool(recorded.all()):
+        adapt_threads()
         actions, state = act(obs, state, reset, active, step)
         obs, _, _, _, info = env.step(actions)
         step += 1

@@ -79,6 +79,11 @@ class MemoryTransformerCore(Core):
 
     State per agent: ``[memory (D) | history (H * D) | history slot filled (H)]``. After a reset the
     memory is the learned ``memory_init`` and the history empty (its slots masked out).
+
+    Only the memory is recurrent. An unroll over T steps therefore builds every step's history from
+    the inputs at once, and computes the keys and values of all history and current tokens in one
+    pass; the loop over steps carries just the memory token (and the current token, whose output
+    needs that step's memory). Stepping is an unroll of one step, so both share this code.
     """
 
     def __init__(self, cfg: ModelConfig, memory: bool, shared: bool):
@@ -102,11 +107,11 @@ class MemoryTransformerCore(Core):
             self.memory_init = nn.Parameter(torch.randn(D) * 0.02)
             self.memory_head = nn.Linear(D, D)
         # Only the memory token (next memory) and the current token (heads) are read from the output.
-        self.queries = [0, self.L - 1] if memory else [self.L - 1]
+        queries = [0, self.L - 1] if memory else [self.L - 1]
         allowed = torch.ones(self.L, self.L, dtype=torch.bool)
         if cfg.attn_mask == "causal":
             allowed = allowed.tril()
-        self.register_buffer("allowed", allowed[self.queries], persistent=False)
+        self.register_buffer("allowed", allowed[queries], persistent=False)
 
     def initial_state(self, B, N, device="cpu"):
         state = torch.zeros(B, N, self.state_dim, device=device)
@@ -122,27 +127,85 @@ class MemoryTransformerCore(Core):
         filled = state[..., mD + self.H * self.D :] > 0.5
         return memory, history, filled
 
-    def step(self, x, state, active):
-        B, N, D = x.shape
-        if self.detach:
+    def forward(self, x, state, reset, active):
+        y, state = self.unroll(x[None], state, reset[None], active[None])
+        return y[0], state
+
+    def unroll(self, x, state, reset, active):
+        T, B, N, D = x.shape
+        H, L = self.H, self.L
+        if not self.applies_reset:
+            reset = torch.zeros_like(reset)
+        if self.detach:  # the reference code: the recurrent state enters every step as a constant
             state = state.detach()
-        memory, history, filled = self.unpack(state)
-        parts = [memory[:, :, None]] if self.memory else []
-        tokens = torch.cat(parts + [history, x[:, :, None]], 2) + self.pos  # (B, N, L, D)
-        ones = torch.ones(B, N, 1, dtype=torch.bool, device=x.device)
-        keys = torch.cat(([ones] if self.memory else []) + [filled, ones], 2)  # (B, N, L)
-        mask = keys[:, :, None, :] & self.allowed  # (B, N, Q, L): rows of the wanted tokens
-        mask = mask.reshape(B * N, 1, len(self.queries), self.L)
-        pool_mask = None
-        if self.shared:
+        memory, history0, filled0 = self.unpack(state)
+        history, filled = self._histories(x, history0, filled0, reset, active)  # (T+1, B, N, H, D), (T+1, B, N, H)
+        tokens = torch.cat([history[:T], x[:, :, :, None]], 3) + self.pos[self.m :]  # (T, B, N, H+1, D)
+        kv = self.block.keys_values(tokens)  # (T, B, N, H+1, 2D)
+        ones = torch.ones(T, B, N, 1, dtype=torch.bool, device=x.device)
+        keys = torch.cat(([ones] if self.memory else []) + [filled[:T], ones], 3)  # (T, B, N, L)
+        mask = keys[:, :, :, None, :] & self.allowed  # (T, B, N, Q, L): rows of the wanted tokens
+        if not self.memory:  # nothing is recurrent: every step at once
+            rows = tokens[:, :, :, -1:].reshape(T * B, N, 1, D)
+            out = self.block(rows, kv.reshape(T * B * N, L, 2 * D), mask.reshape(T * B * N, 1, 1, L))
+            y = self.ln_f(out).reshape(T, B, N, D)
+        else:
             # An environment with no active agent left would mask every key; its outputs are unused.
-            pool_mask = active | ~active.any(1, keepdim=True)
-        out = self.ln_f(self.block(tokens, mask, self.queries, memory if self.shared else None, pool_mask))
-        y = out[:, :, -1]  # (B, N, D), the current token
-        new_history = torch.cat([history[:, :, 1:], x[:, :, None]], 2).reshape(B, N, -1)
-        new_filled = torch.cat([filled[..., 1:], ones], 2).float()
-        new_parts = [self.memory_head(out[:, :, 0])] if self.memory else []
-        return y, torch.cat(new_parts + [new_history, new_filled], -1)
+            pool_mask = active | ~active.any(2, keepdim=True)  # (T, B, N)
+            init = self.memory_init.expand(B, N, D)
+            # unbind, not indexing: the backward of x[t] writes a zero tensor of x's full size per step
+            current, kv_steps = tokens[:, :, :, -1].unbind(0), kv.unbind(0)
+            ys = []
+            for t in range(T):
+                memory = torch.where(reset[t, :, :, None], init, memory)
+                if self.detach:
+                    memory = memory.detach()
+                memory_token = memory + self.pos[0]
+                kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv_steps[t]], 2)  # (B, N, L, 2D)
+                rows = torch.stack([memory_token, current[t]], 2)  # (B, N, 2, D)
+                pool = self.block.pool_keys_values(memory) if self.shared else None
+                out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), mask[t].reshape(B * N, 1, 2, L), pool,
+                                 pool_mask[t])  # fmt: skip
+                memory_out, y_t = self.ln_f(out).unbind(2)  # (B, N, D) each
+                ys.append(y_t)
+                memory = torch.where(active[t, :, :, None], self.memory_head(memory_out), memory)
+            y = torch.stack(ys)
+        parts = [memory] if self.memory else []
+        new_state = torch.cat(parts + [history[T].reshape(B, N, H * D), filled[T].float()], -1)
+        untouched = ~(active.any(0) | reset.any(0))  # (B, N): the state stays exactly as it was
+        return y, torch.where(untouched[..., None], state, new_state)
+
+    def _histories(self, x, history0, filled0, reset, active):
+        """Each step's history window, as the step-by-step queue would hold it.
+
+        The queue of step t holds the last H entries written before t: the initial history's H slots,
+        then x_s of every step s < t at which the agent was active; a reset at r <= t empties it, so
+        entries written before the last reset are masked out (and zeroed). Returns the histories
+        (T+1, B, N, H, D) and their filled flags (T+1, B, N, H); index T is the state after the window.
+        """
+        T, B, N, D = x.shape
+        H, device = self.H, x.device
+        entries = torch.cat([history0, x.permute(1, 2, 0, 3)], 2)  # (B, N, H+T, D)
+        if self.detach:
+            entries = entries.detach()
+        written = torch.cat([torch.ones(B, N, H, dtype=torch.bool, device=device), active.permute(1, 2, 0)], 2)
+        # by_count[c]: the position in ``entries`` of the c-th written entry (unwritten ones go to a spare slot)
+        count = written.long().cumsum(2)  # (B, N, H+T)
+        slot = torch.where(written, count - 1, H + T)
+        positions = torch.arange(H + T, device=device).expand(B, N, H + T)
+        by_count = torch.zeros(B, N, H + T + 1, dtype=torch.long, device=device).scatter_(2, slot, positions)
+        before = H + torch.cat([torch.zeros_like(active[:1], dtype=torch.long), active.long().cumsum(0)])  # (T+1, B, N)
+        wanted = before[..., None] - H + torch.arange(H, device=device)  # (T+1, B, N, H): count of each slot
+        where = by_count.gather(2, wanted.permute(1, 2, 0, 3).reshape(B, N, -1))  # (B, N, (T+1)*H)
+        steps = torch.arange(T, device=device).view(T, 1, 1)
+        last_reset = torch.where(reset, steps, -1).cummax(0).values  # (T, B, N), -1: none yet
+        last_reset = torch.cat([last_reset, last_reset[-1:]])  # (T+1, B, N)
+        source = where.reshape(B, N, T + 1, H).permute(2, 0, 1, 3) - H  # (T+1, B, N, H): step written, <0: initial
+        keep = torch.where(source < 0, (last_reset < 0)[..., None], source >= last_reset[..., None])
+        was_filled = torch.cat([filled0, torch.ones(B, N, T, dtype=torch.bool, device=device)], 2).gather(2, where)
+        filled = keep & was_filled.reshape(B, N, T + 1, H).permute(2, 0, 1, 3)
+        history = entries.gather(2, where[..., None].expand(-1, -1, -1, D)).reshape(B, N, T + 1, H, D)
+        return history.permute(2, 0, 1, 3, 4) * keep[..., None], filled
 
 
 CORES = {

@@ -53,7 +53,7 @@ class RolloutWorker:
         self.returns = torch.zeros(env.B, device=env.device)
         self.stats = EpisodeStats()
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def collect(self, T: int) -> Rollout:
         env, policy = self.env, self.policy
         state0 = self.state.clone()

@@ -20,6 +20,7 @@ from ..envs.tasks import TRAIN_LENGTHS, make_train_env
 from ..eval.runner import evaluate
 from ..eval.suites import Case
 from ..models.policy import ActorCritic
+from ..threads import adapt_threads, set_threads
 from .gae import gae
 from .loss import ppo_loss
 from .rollout import Rollout, RolloutWorker
@@ -70,8 +71,7 @@ class Trainer:
         self.cfg = cfg
         if cfg.model.obs_radius != 2:
             raise ValueError(f"obs_radius: the {cfg.task} task observes a 5x5 window (2), got {cfg.model.obs_radius}")
-        if cfg.threads > 0:
-            torch.set_num_threads(cfg.threads)
+        set_threads(cfg.threads)
         self.device = resolve_device(cfg.device)
         torch.manual_seed(cfg.seed)
         self.env = make_train_env(cfg, self.device)
@@ -100,16 +100,7 @@ class Trainer:
         last_log: dict[str, float] = {}
         start, steps_at_start = time.perf_counter(), self.agent_steps
         while self.update < self.total_updates:
-            rollout = self.worker.collect(cfg.rollout)
-            adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
-            losses = self._optimise(rollout, adv, ret)
-            losses["kl"] = self._kl_after_update(rollout)
-            self.update += 1
-            self.agent_steps += self.steps_per_update
-            if cfg.lr_schedule == "kl_adaptive":
-                self._adapt_lr(losses["kl"])
-            elif cfg.lr_schedule == "linear":
-                self._set_lr(cfg.lr * (1.0 - self.update / self.total_updates))
+            losses = self.update_once()
             last = self.update == self.total_updates
             evaluated = bool(cfg.eval_every) and (self.update % cfg.eval_every == 0 or last)
             if evaluated:
@@ -123,6 +114,22 @@ class Trainer:
             print(file=sys.stderr)
         self.close()
         return last_log
+
+    def update_once(self) -> dict[str, float]:
+        """One PPO update: collect a rollout, advantages, the optimiser steps, the learning rate."""
+        cfg = self.cfg
+        adapt_threads()
+        rollout = self.worker.collect(cfg.rollout)
+        adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
+        losses = self._optimise(rollout, adv, ret)
+        losses["kl"] = self._kl_after_update(rollout)
+        self.update += 1
+        self.agent_steps += self.steps_per_update
+        if cfg.lr_schedule == "kl_adaptive":
+            self._adapt_lr(losses["kl"])
+        elif cfg.lr_schedule == "linear":
+            self._set_lr(cfg.lr * (1.0 - self.update / self.total_updates))
+        return losses
 
     def _optimise(self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor) -> dict[str, float]:
         cfg = self.cfg
