@@ -42,6 +42,31 @@ def save_checkpoint(directory: Path, update: int, payload: dict[str, Any], keep:
     return path
 
 
+def remove_stale_temporaries(*directories: Path) -> None:
+    """Half-written ``*.tmp`` files of a write that a kill interrupted."""
+    for d in directories:
+        if d.is_dir():
+            for p in d.glob("*.tmp"):
+                p.unlink(missing_ok=True)
+
+
+def load_newest_good(directory: Path, device: str | torch.device = "cpu") -> dict[str, Any]:
+    """The newest readable checkpoint of ``directory``. Unreadable newer ones (a truncated file, say)
+    are renamed ``*.corrupt``, out of the way of retention and later resumes, with a warning."""
+    import sys
+
+    found = list_checkpoints(directory)
+    if not found:
+        raise CheckpointError(f"resume: no checkpoint in {directory}")
+    for path in reversed(found):
+        try:
+            return load_checkpoint(path, device)
+        except CheckpointError as err:
+            path.rename(path.with_name(path.name + ".corrupt"))
+            print(f"srmt: warning: {err}; set aside as {path.name}.corrupt, trying an older one", file=sys.stderr)
+    raise CheckpointError(f"resume: every checkpoint in {directory} is unreadable (renamed *.corrupt)")
+
+
 def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint file, or the newest checkpoint of a run folder (or its ``checkpoints/``)."""
     p = Path(path)
@@ -55,13 +80,22 @@ def resolve_checkpoint(path: str | Path) -> Path:
     return p
 
 
+def _reason(err: Exception) -> str:
+    """The first line of a load error, without torch's advice to load with ``weights_only=False``:
+    that would run whatever code a pickled file carries."""
+    text = str(err)
+    if "weights_only" in text or "Unsupported global" in text or "WeightsUnpickler" in text:
+        return "it holds pickled Python objects, which srmt never loads (only plain tensors and numbers)"
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    return f"{type(err).__name__}: {first}" if first else type(err).__name__
+
+
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
     p = resolve_checkpoint(path)
     try:
         data = torch.load(p, map_location=device, weights_only=True)
     except Exception as err:  # any unreadable file: truncated, not a torch file, pickled objects
-        reason = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-        raise CheckpointError(f"checkpoint: cannot read {p}: {reason}") from None
+        raise CheckpointError(f"checkpoint: cannot read {p}: {_reason(err)}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint: {p} is not an srmt checkpoint")
     if data.get("version") != VERSION:

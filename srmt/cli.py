@@ -49,25 +49,51 @@ def _models(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     import json
 
-    from .checkpoint import list_checkpoints, load_checkpoint
+    from .checkpoint import load_newest_good
     from .config import TrainConfig, config_from_args, preset
     from .ppo.trainer import train
 
     out = Path(args.out)
-    if args.resume:
-        found = list_checkpoints(out / "checkpoints")
-        if not found:
-            raise ValueError(f"resume: no checkpoint in {out / 'checkpoints'}")
-        base = TrainConfig.from_dict(json.loads(load_checkpoint(found[-1])["config"]))
+    if args.resume and args.force:
+        raise ValueError("train: --resume continues the run in --out and --force replaces it; give one of them")
+    if args.resume and not args.print_config:
+        from .runfolder import prepare_run_folder
+
+        base = TrainConfig.from_dict(json.loads(prepare_run_folder(out, resume=True, force=False)["config"]))
+    elif args.resume:
+        base = TrainConfig.from_dict(json.loads(load_newest_good(out / "checkpoints")["config"]))
     else:
         base = preset(args.preset)
     cfg = config_from_args(base, args)
+    cfg.validate()
+    if args.print_config:
+        print(cfg.to_json())
+        return 0
+    check_writable(out, "out")
     print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, core {cfg.model.core}, "
           f"reward {cfg.reward}, {cfg.total_steps:,} agent-steps -> {out}", file=sys.stderr)  # fmt: skip
-    last = train(cfg, out, resume=args.resume)
-    keys = ("agent_steps", "charts/sps", "charts/CSR", "charts/ISR", "charts/reward")
+    last = train(cfg, out, resume=args.resume, force=args.force)
+    keys = ("agent_steps", "charts/sps", "charts/CSR", "charts/ISR", "charts/reward", "stopped_early")
     print(json.dumps({k: last[k] for k in keys if k in last}))
     return 0
+
+
+def check_writable(path: Path, what: str, is_dir: bool = True) -> None:
+    """Fails before any work starts when ``path`` (a folder, or a file's folder) cannot be written."""
+    import os
+
+    folder = path if is_dir else path.parent
+    probe = folder
+    while not probe.exists():  # the nearest existing ancestor must let us create the rest
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"{what}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{what}: {folder} is not writable")
+    if not is_dir and path.is_dir():
+        raise ValueError(f"{what}: {path} is a folder, expected a file name")
+    if not is_dir and path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{what}: {path} is not writable")
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -217,13 +243,15 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser(
         "train",
         help="train a policy with PPO",
-        description="Train with PPO. Every field of the config is a flag; the preset gives the defaults.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Train with PPO. Every field of the config is a flag; the preset gives the defaults "
+        "(see them with --preset NAME --print-config).",
     )
     train.add_argument("--preset", default="bottleneck-sparse", choices=list(PRESETS), metavar="NAME",
                        help=f"named starting config: {', '.join(PRESETS)}")  # fmt: skip
     train.add_argument("--out", default="runs/default", help="run folder: config, logs, checkpoints")
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    train.add_argument("--force", action="store_true", help="replace whatever run --out already holds")
+    train.add_argument("--print-config", action="store_true", help="print the resolved config (preset + flags), exit")
     add_config_flags(train)
     train.set_defaults(func=_train)
     ev = sub.add_parser("eval", help="evaluate checkpoints (and scripted baselines) on a test suite")
@@ -278,11 +306,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .runfolder import Interrupted
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except Interrupted as stop:
+        print(f"srmt: {stop}", file=sys.stderr)
+        return 128 + stop.signum
+    except KeyboardInterrupt:
+        print("srmt: interrupted", file=sys.stderr)
+        return 130
     except (ValueError, TypeError, FileNotFoundError, RuntimeError) as err:
-        print(f"srmt: error: {err}", file=sys.stderr)
+        text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        print(f"srmt: error: {text}", file=sys.stderr)
+        return 2
+    except PermissionError as err:
+        print(f"srmt: error: cannot write {err.filename}: permission denied", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"srmt: error: {err.filename or ''}: {err.strerror}", file=sys.stderr)
         return 2
 
 

@@ -66,7 +66,36 @@ class TrainConfig:
     """updates between evaluations on the training maps (sampled actions, test seeds 0..eval_seeds-1);
     the best one is kept as best.pt (0: never)"""
     eval_seeds: int = 4
+    stop_when_solved: int = 0
+    """stop early once the training-map evaluation scored CSR 1.0 this many times in a row (0: never);
+    srmt sweep applies one such rule to every run"""
     model: ModelConfig = field(default_factory=ModelConfig)
+
+    def validate(self) -> None:
+        """One-line errors for values no run can use."""
+        positive = ("num_envs", "rollout", "total_steps", "epochs", "minibatches", "log_every", "checkpoint_every",
+                    "keep_checkpoints", "eval_seeds")  # fmt: skip
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
+        for name in ("eval_every", "stop_when_solved", "threads"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be 0 or more, got {getattr(self, name)}")
+        for name in ("lr", "lr_min", "lr_max", "target_kl", "clip", "value_clip"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be greater than 0, got {getattr(self, name)}")
+        for name in ("gamma", "gae_lambda"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name}: must be between 0 and 1, got {getattr(self, name)}")
+        if self.minibatches > self.num_envs:
+            raise ValueError(f"minibatches: {self.minibatches} is more than num_envs {self.num_envs}")
+        if self.stop_when_solved and not self.eval_every:
+            raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
+        choices = {"task": ("bottleneck", "corridor"), "instances": ("fresh", "fixed"),
+                   "lr_schedule": ("kl_adaptive", "constant", "linear"), "reward": REWARD_NAMES}  # fmt: skip
+        for name, valid in choices.items():
+            if getattr(self, name) not in valid:
+                raise ValueError(f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -166,7 +195,7 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
         default = getattr(defaults[cls], f.name)
         flag = "--" + f.name.replace("_", "-")
         text = docs[cls].get(f.name, "")
-        text = f"{text} (default of the preset; base default {default!r})" if text else f"base default {default!r}"
+        text = f"{text} (default: from the preset)" if text else "default: from the preset"
         if isinstance(default, bool):
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=text)
         else:

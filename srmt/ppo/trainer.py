@@ -5,7 +5,6 @@ Read top to bottom, ``Trainer.run`` is the whole algorithm; everything else is b
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import sys
@@ -14,12 +13,14 @@ from pathlib import Path
 
 import torch
 
-from ..checkpoint import CheckpointError, list_checkpoints, load_checkpoint, save_checkpoint
+from ..checkpoint import CheckpointError, list_checkpoints, save_checkpoint
 from ..config import TrainConfig
 from ..envs.tasks import TRAIN_LENGTHS, make_train_env
 from ..eval.runner import evaluate
 from ..eval.suites import Case
 from ..models.policy import ActorCritic
+from ..runfolder import Interrupted, prepare_run_folder, stop_signals
+from ..runlog import RunLog
 from ..threads import adapt_threads, set_threads
 from .gae import gae
 from .loss import ppo_loss
@@ -52,17 +53,15 @@ def policy_from_checkpoint(data: dict, device: torch.device | str = "cpu") -> tu
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True):
+    def __init__(
+        self, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
+    ):
+        cfg.validate()
         self.out = Path(out)
         self.ckpt_dir = self.out / "checkpoints"
         self.progress = progress
-        if not resume and list_checkpoints(self.ckpt_dir):
-            raise ValueError(f"out: {self.out} already holds a run; continue it with --resume or pick another --out")
-        if resume:
-            found = list_checkpoints(self.ckpt_dir)
-            if not found:
-                raise CheckpointError(f"resume: no checkpoint in {self.ckpt_dir}")
-            data = load_checkpoint(found[-1])
+        data = prepare_run_folder(self.out, resume=resume, force=force)
+        if data is not None:
             saved = TrainConfig.from_dict(json.loads(data["config"]))
             for name in ("task", "model"):
                 if getattr(saved, name) != getattr(cfg, name):
@@ -79,10 +78,11 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
         self.lr = cfg.lr
         self.best: tuple[float, float] = (-1.0, -1.0)
+        self.solved_streak = 0  # training-map evaluations in a row with CSR 1.0 (for stop_when_solved)
         self.update = 0
         self.agent_steps = 0
         self.sampler = torch.Generator(device=self.device).manual_seed(cfg.seed)
-        if resume:
+        if data is not None:
             self._restore(data)
         # A resumed run starts fresh episodes, from a seed of its own so they differ from the first.
         env_seed = cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update
@@ -91,25 +91,40 @@ class Trainer:
         self.total_updates = max(1, math.ceil(cfg.total_steps / self.steps_per_update))
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(cfg.to_json())
-        self._writer = None
+        self.log = RunLog(self.out)
+        if data is not None:
+            self.log.truncate(self.update)  # drop what was logged after the checkpoint
 
     # ---------------------------------------------------------------------------------------------
 
     def run(self) -> dict[str, float]:
+        """Trains to ``total_steps`` (or the early-stopping rule). SIGINT and SIGTERM end the current
+        update, write a checkpoint and raise ``Interrupted``."""
         cfg = self.cfg
         last_log: dict[str, float] = {}
         start, steps_at_start = time.perf_counter(), self.agent_steps
-        while self.update < self.total_updates:
-            losses = self.update_once()
-            last = self.update == self.total_updates
-            evaluated = bool(cfg.eval_every) and (self.update % cfg.eval_every == 0 or last)
-            if evaluated:
-                losses.update(self._evaluate())
-            if self.update % cfg.log_every == 0 or last or evaluated:
-                sps = (self.agent_steps - steps_at_start) / (time.perf_counter() - start)
-                last_log = self._log(losses, sps)
-            if self.update % cfg.checkpoint_every == 0 or self.update == self.total_updates:
-                self.save()
+        with stop_signals() as stop:
+            while self.update < self.total_updates:
+                losses = self.update_once()
+                last = self.update == self.total_updates
+                evaluated = bool(cfg.eval_every) and (self.update % cfg.eval_every == 0 or last)
+                if evaluated:
+                    losses.update(self._evaluate())
+                solved = bool(cfg.stop_when_solved) and self.solved_streak >= cfg.stop_when_solved
+                if self.update % cfg.log_every == 0 or last or evaluated or solved or stop.signum:
+                    sps = (self.agent_steps - steps_at_start) / (time.perf_counter() - start)
+                    last_log = self._log(losses, sps)
+                if self.update % cfg.checkpoint_every == 0 or last or solved or stop.signum:
+                    path = self.save()
+                if stop.signum:
+                    self.close()
+                    raise Interrupted(stop.signum, path, self.out)
+                if solved:
+                    last_log["stopped_early"] = True
+                    if self.progress:
+                        print(f"\nsrmt train: training-map CSR 1.0 in {self.solved_streak} evaluations in a row; "
+                              f"stopped at {self.agent_steps:,} agent-steps", file=sys.stderr)  # fmt: skip
+                    break
         if self.progress:
             print(file=sys.stderr)
         self.close()
@@ -196,6 +211,7 @@ class Trainer:
         csr = sum(r["CSR"] for r in results) / len(results)
         isr = sum(r["ISR"] for r in results) / len(results)
         score = (csr, isr)
+        self.solved_streak = self.solved_streak + 1 if csr == 1.0 else 0
         if score >= self.best:  # on ties the later (longer-trained) policy wins
             self.best = score
             save_checkpoint(self.out, 0, self._payload(), keep=0, name="best.pt")
@@ -218,54 +234,23 @@ class Trainer:
         record["charts/episodes"] = n_episodes
         record.update({f"charts/{k}": v for k, v in losses.items() if k.startswith("eval_")})
         record.update({f"losses/{k}": v for k, v in losses.items() if k != "total" and not k.startswith("eval_")})
-        with open(self.out / "log.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
-        self._csv(record)
-        writer = self._tensorboard()
-        if writer is not None:
-            for key, value in record.items():
-                if key not in ("update", "agent_steps"):
-                    writer.add_scalar(key, value, self.agent_steps)
-            writer.flush()
+        self.log.write(record)
         if self.progress:
             done = self.update / self.total_updates
             bar = "#" * int(24 * done) + "-" * (24 - int(24 * done))
-            ep = {k: episodes.get(k, float("nan")) for k in ("CSR", "ISR", "reward")}
+            # Before the first episode ends there is nothing to average: a dash, not nan.
+            ep = {k: f"{episodes[k]:{fmt}}" if k in episodes else "\u2014" for k, fmt in
+                  (("CSR", ".3f"), ("ISR", ".3f"), ("reward", "+.3f"))}  # fmt: skip
             line = (
-                f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  CSR {ep['CSR']:.3f}  ISR {ep['ISR']:.3f}  "
-                f"reward {ep['reward']:+.3f}  lr {self.lr:.1e}"
+                f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  CSR {ep['CSR']}  ISR {ep['ISR']}  "
+                f"reward {ep['reward']}  lr {self.lr:.1e}"
             )
             end = "\r" if sys.stderr.isatty() else "\n"
             print(line, end=end, file=sys.stderr, flush=True)
         return record
 
-    def _csv(self, record: dict) -> None:
-        path = self.out / "log.csv"
-        keys = [
-            "update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/reward",
-            "charts/ep_length", "charts/episodes", "charts/eval_CSR", "charts/eval_ISR", "losses/policy",
-            "losses/value", "losses/entropy", "losses/approx_kl", "losses/kl", "losses/clip_frac", "losses/grad_norm",
-        ]  # fmt: skip
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
-            if new:
-                w.writeheader()
-            w.writerow(record)
-
-    def _tensorboard(self):
-        if self._writer is None:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:  # tensorboard missing: the JSONL and CSV logs still hold everything
-                self._writer = False
-                return None
-            self._writer = SummaryWriter(str(self.out / "tb"))
-        return self._writer or None
-
     def close(self) -> None:
-        if self._writer:
-            self._writer.close()
+        self.log.close()
 
     # ---------------------------------------------------------------------------------------------
     # Checkpoints
@@ -284,6 +269,7 @@ class Trainer:
             "rng_torch": torch.get_rng_state(),
             "rng_sampler": self.sampler.get_state(),
             "best_score": list(self.best),
+            "solved_streak": self.solved_streak,
         }
 
     def _restore(self, data: dict) -> None:
@@ -295,7 +281,10 @@ class Trainer:
         torch.set_rng_state(data["rng_torch"])
         self.sampler.set_state(data["rng_sampler"])
         self.best = tuple(data.get("best_score", (-1.0, -1.0)))
+        self.solved_streak = int(data.get("solved_streak", 0))
 
 
-def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict[str, float]:
-    return Trainer(cfg, out, resume=resume, progress=progress).run()
+def train(
+    cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
+) -> dict[str, float]:
+    return Trainer(cfg, out, resume=resume, progress=progress, force=force).run()
