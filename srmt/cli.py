@@ -225,6 +225,53 @@ def _quickstart(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from .sweep import REGIMES, TOTAL_STEPS, estimate, grid, regime_config, run_sweep, write_progress
+
+    def items(text: str, what: str, valid=None, cast=str):
+        try:
+            values = [cast(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"{what}: expected a comma-separated list, got {text!r}") from None
+        bad = [v for v in values if valid is not None and v not in valid]
+        if bad or not values:
+            raise ValueError(f"{what}: unknown {', '.join(map(str, bad)) or '(none given)'}; valid: {', '.join(valid)}")
+        return values
+
+    from .config import REWARD_NAMES
+
+    cores = list(_cores(args.cores))
+    rewards = items(args.rewards, "rewards", REWARD_NAMES)
+    seeds = items(args.seeds, "seeds", None, int)
+    regimes = items(args.regimes, "regimes", REGIMES)
+    if args.jobs < 1:
+        raise ValueError(f"jobs: must be at least 1, got {args.jobs}")
+    total = args.total_steps
+    if total is not None and total < 1:
+        raise ValueError(f"total-steps: must be at least 1, got {total}")
+    specs = grid(cores, rewards, seeds, regimes)
+    for spec in specs:
+        regime_config(spec, total).validate()
+    out, work = Path(args.out), Path(args.work or Path("runs") / "sweeps" / Path(args.out).name)
+    if args.dry_run:
+        for i, spec in enumerate(specs, 1):
+            print(f"{i:>3}  {spec.name}")
+        est = estimate(specs, args.jobs, total)
+        speeds = ", ".join(f"{k} {v:,}/s" for k, v in est["speeds"].items())
+        steps = f"{total or TOTAL_STEPS:,}"
+        print(f"{len(specs)} runs of up to {steps} agent-steps, {args.jobs} at a time; training speeds: {speeds}")
+        print(f"estimated total: {est['hours']:.1f} h if no run stops early (the early-stopping rule shortens it)")
+        return 0
+    check_writable(out, "out")
+    check_writable(work, "work")
+    write_progress(out, specs)
+    failed = run_sweep(specs, out, work, args.jobs, total)
+    if failed < 0:
+        return 128 - failed
+    print(f"srmt sweep: done; {failed} failed; progress in {out / 'progress.md'}", file=sys.stderr)
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -300,6 +347,25 @@ def build_parser() -> argparse.ArgumentParser:
     qs.add_argument("--seed", type=int, default=1)
     qs.add_argument("--eval-every", type=int, default=100, help="updates between evaluations on the training maps")
     qs.set_defaults(func=_quickstart)
+    from .sweep import REGIME_DOCS, STOP_WHEN_SOLVED
+
+    regimes = "; ".join(f"{k}: {v}" for k, v in REGIME_DOCS.items())
+    sw = sub.add_parser(
+        "sweep",
+        help="a grid of training runs (cores x rewards x seeds x regimes), evaluated on the test suite",
+        description=f"Regimes -- {regimes}. Every run trains to --total-steps or stops once the training-map "
+        f"evaluation scored CSR 1.0 {STOP_WHEN_SOLVED} times in a row. Re-run the same command to continue.",
+    )
+    sw.add_argument("--cores", default="srmt,rmt,attention,gru,empty", help="comma-separated")
+    sw.add_argument("--rewards", default="sparse,moving_negative,directional", help="comma-separated")
+    sw.add_argument("--seeds", default="1,2,3", help="training seeds, comma-separated")
+    sw.add_argument("--regimes", default="ours,paper", help="comma-separated: ours, paper, smoke")
+    sw.add_argument("--jobs", type=int, default=2, help="runs at a time (threads are split between them)")
+    sw.add_argument("--total-steps", type=int, help="agent-steps per run (default 20,000,000, the paper's)")
+    sw.add_argument("--out", default="sweeps/fig2", help="records, summaries and progress.md (commit these)")
+    sw.add_argument("--work", help="run folders (default runs/sweeps/<name of --out>)")
+    sw.add_argument("--dry-run", action="store_true", help="print the grid and an estimated time, run nothing")
+    sw.set_defaults(func=_sweep)
     models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
     models.set_defaults(func=_models)
     return parser

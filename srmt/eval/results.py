@@ -28,11 +28,12 @@ def make_record(metrics: dict, length: int, seed: int, **meta) -> dict:
     }
 
 
-def write_results(records: list[dict], path: str | Path) -> tuple[Path, Path]:
+def write_results(records: list[dict], path: str | Path, indent: int | None = 1) -> tuple[Path, Path]:
+    """The records as JSON (written atomically: a kill leaves the previous file intact) and a CSV."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(records, indent=1))
+    tmp.write_text(json.dumps(records, indent=indent))
     tmp.replace(path)
     csv_path = path.with_suffix(".csv")
     keys = sorted({k for r in records for k in r["metrics"]})

@@ -1,0 +1,308 @@
+"""``srmt sweep``: a grid of training runs (cores x rewards x seeds x regimes), each trained in its own
+process, ``jobs`` at a time with the CPU threads split between them, then evaluated on the test
+suite. Re-running the same command skips finished runs and resumes killed ones.
+
+Layout: ``--work`` holds the run folders (checkpoints, logs: not for git); ``--out`` holds what is
+worth committing: ``records/<run>.json`` (the test-suite records of each finished run, field
+``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished) and
+``progress.md`` (a table of the whole grid).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from .config import TrainConfig, preset
+
+REGIMES = ("ours", "paper", "smoke")
+REGIME_DOCS = {
+    "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
+    "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours (SPEC 7): one fixed "
+    "instance per environment; for the transformer cores a causal mask, detached memory, no memory reset in training",
+    "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
+}
+TRANSFORMER_CORES = ("srmt", "rmt", "attention")
+# The early-stopping rule, the same for every run: stop once the training-map evaluation (sampled,
+# 16 maps x 4 seeds) scored CSR 1.0 five times in a row, evaluations being about 410k agent-steps
+# apart (50 updates of 8192 in ours, 25 of 16384 in paper): 2M agent-steps of a solved task.
+STOP_WHEN_SOLVED = 5
+EVAL_EVERY_AGENT_STEPS = 409_600
+TOTAL_STEPS = 20_000_000
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    regime: str
+    reward: str
+    core: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.regime}-{self.reward}-{self.core}-s{self.seed}"
+
+    @property
+    def algorithm(self) -> str:
+        """The method's name in records and tables: the core, and the regime unless it is ours."""
+        return self.core.upper() if self.regime == "ours" else f"{self.core.upper()}-{self.regime}"
+
+
+def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 0) -> TrainConfig:
+    """The training config of one run of the grid (``total_steps`` None: the paper's 2e7, or the
+    smoke preset's own)."""
+    if spec.regime == "smoke":
+        base = preset("smoke")
+        return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
+                       model=replace(base.model, core=spec.core))  # fmt: skip
+    if spec.regime not in REGIMES:
+        raise ValueError(f"regimes: unknown name {spec.regime!r}; valid: {', '.join(REGIMES)}")
+    base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime == "paper" else ""))
+    model = replace(base.model, core=spec.core)
+    cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
+    if spec.regime == "paper":
+        cfg = replace(cfg, instances="fixed")
+        if spec.core in TRANSFORMER_CORES:
+            cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
+    per_update = cfg.num_envs * 2 * cfg.rollout
+    return replace(
+        cfg, eval_every=max(1, round(EVAL_EVERY_AGENT_STEPS / per_update)), stop_when_solved=STOP_WHEN_SOLVED
+    )
+
+
+def grid(cores, rewards, seeds, regimes) -> list[RunSpec]:
+    """Ordered so that every stretch of runs completes a comparison: reward by reward, and within a
+    reward all cores of one seed and regime before the next seed."""
+    return [RunSpec(g, r, c, s) for r in rewards for s in seeds for g in regimes for c in cores]
+
+
+# -------------------------------------------------------------------------------------------------
+# One run (in its own process)
+
+
+def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threads: int) -> dict:
+    """Trains (or resumes) one run, evaluates its best.pt on the test suite, writes its records and
+    summary. Called in a child process by ``run_sweep``."""
+    from .checkpoint import list_checkpoints, load_checkpoint
+    from .eval.results import make_record, write_results
+    from .eval.runner import evaluate
+    from .eval.suites import suite_cases
+    from .ppo.trainer import Trainer, policy_from_checkpoint
+
+    folder = work / spec.name
+    cfg = regime_config(spec, total_steps, threads)
+    resume = bool(list_checkpoints(folder / "checkpoints"))
+    wall_file = folder / "sweep_wall_s.json"
+    wall = json.loads(wall_file.read_text())["train_s"] if resume and wall_file.exists() else 0.0
+    start = time.perf_counter()
+    trainer = Trainer(cfg, folder, resume=resume, progress=False, force=not resume)
+    try:
+        last = trainer.run()
+    finally:
+        _write_json(wall_file, {"train_s": wall + time.perf_counter() - start})
+    train_s = wall + time.perf_counter() - start
+    suite = "bottleneck-test" if spec.regime != "smoke" else "bottleneck-quick"
+    best = folder / "best.pt" if (folder / "best.pt").exists() else folder
+    data = load_checkpoint(best)
+    policy, _ = policy_from_checkpoint(data)
+    start = time.perf_counter()
+    cases = suite_cases(suite)
+    results = evaluate(cases, policy)
+    eval_s = time.perf_counter() - start
+    records = [
+        make_record(
+            m,
+            c.length,
+            c.seed,
+            algorithm=spec.algorithm,
+            suite=suite,
+            greedy=False,
+            backend="srmt",
+            reward=spec.reward,
+            train_seed=spec.seed,
+            core=spec.core,
+            regime=spec.regime,
+            checkpoint=f"{spec.name}/{best.name}",
+        )  # fmt: skip
+        for c, m in zip(cases, results)
+    ]
+    write_results(records, out / "records" / f"{spec.name}.json", indent=None)
+    summary = {
+        **spec.__dict__,
+        "name": spec.name,
+        "algorithm": spec.algorithm,
+        "agent_steps": trainer.agent_steps,
+        "stopped_early": bool(last.get("stopped_early")),
+        "train_wall_s": round(train_s, 1),
+        "eval_wall_s": round(eval_s, 1),
+        "best_train_map_score": list(trainer.best),
+        "first_train_map_csr_0.9_at": first_solved_at(folder),
+        "best_checkpoint_update": int(data["update"]),
+        **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in ("CSR", "ISR", "SoC")},
+    }
+    _write_json(out / "summary" / f"{spec.name}.json", summary)
+    return summary
+
+
+def first_solved_at(folder: Path, threshold: float = 0.9) -> int | None:
+    """Agent-steps at the first training-map evaluation with CSR >= threshold (from the run's log)."""
+    from .runlog import read_log
+
+    for r in read_log(folder):
+        if r.get("charts/eval_CSR", -1.0) >= threshold:
+            return int(r["agent_steps"])
+    return None
+
+
+def _write_json(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+# -------------------------------------------------------------------------------------------------
+# The grid
+
+
+def finished(out: Path, spec: RunSpec) -> dict | None:
+    path = out / "summary" / f"{spec.name}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozenset()) -> Path:
+    """``progress.md``: one row per run of the grid, in grid order."""
+    rows = ["| run | status | agent-steps | train wall | first eval CSR ≥ 0.9 at | test CSR | test ISR | test SoC |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    done = 0
+    for spec in specs:
+        s = finished(out, spec)
+        if s is None:
+            status = "running" if spec.name in running else "to do"
+            rows.append(f"| {spec.name} | {status} | | | | | | |")
+            continue
+        done += 1
+        stop = " (stopped early)" if s["stopped_early"] else ""
+        first = f"{s['first_train_map_csr_0.9_at']:,}" if s["first_train_map_csr_0.9_at"] is not None else "never"
+        rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {s['train_wall_s'] / 60:.1f} min | {first} "
+                    f"| {s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f} |")  # fmt: skip
+    head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"
+    path = out / "progress.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(head + "\n".join(rows) + "\n")
+    return path
+
+
+def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_steps: int | None) -> int:
+    """Runs every unfinished run of ``specs``, ``jobs`` processes at a time. Returns the number of
+    failed runs. SIGINT/SIGTERM stop the children (each checkpoints) and return."""
+    from .threads import threads_per_job
+
+    threads = threads_per_job(jobs)
+    todo = [s for s in specs if finished(out, s) is None]
+    print(f"srmt sweep: {len(specs)} runs, {len(specs) - len(todo)} finished, {len(todo)} to run, "
+          f"{jobs} at a time with {threads} thread(s) each", file=sys.stderr)  # fmt: skip
+    running: dict[str, tuple[subprocess.Popen, RunSpec, float]] = {}
+    failed, walls, start = 0, [], time.perf_counter()
+    stopping = {"signum": 0}
+
+    def on_signal(signum, _frame):
+        stopping["signum"] = signum
+        for proc, _, _ in running.values():
+            proc.send_signal(signal.SIGTERM)
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while (todo or running) and not stopping["signum"]:
+            while todo and len(running) < jobs:
+                spec = todo.pop(0)
+                cmd = [sys.executable, "-m", "srmt.sweep", json.dumps({**spec.__dict__, "work": str(work),
+                       "out": str(out), "total_steps": total_steps, "threads": threads})]  # fmt: skip
+                work.mkdir(parents=True, exist_ok=True)
+                with open(work / f"{spec.name}.stderr", "a") as log:  # the child keeps its own handle
+                    proc = subprocess.Popen(cmd, stdout=log, stderr=log)
+                running[spec.name] = (proc, spec, time.perf_counter())
+                print(f"started  {spec.name}", file=sys.stderr, flush=True)
+                write_progress(out, specs, set(running))
+            time.sleep(1.0)
+            for name, (proc, spec, began) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[name]
+                took = time.perf_counter() - began
+                s = finished(out, spec)
+                if proc.returncode != 0 or s is None:
+                    if not stopping["signum"]:
+                        failed += 1
+                        print(f"FAILED   {name} (exit {proc.returncode}; see {work / (name + '.stderr')})",
+                              file=sys.stderr, flush=True)  # fmt: skip
+                    continue
+                walls.append(took)
+                left = len(todo) + len(running)
+                eta = (sum(walls) / len(walls)) * left / jobs
+                done = sum(finished(out, x) is not None for x in specs)
+                print(f"finished {name}: test CSR {s['test_CSR']:.3f} ISR {s['test_ISR']:.3f}, "
+                      f"{s['agent_steps']:,} agent-steps, {took / 60:.1f} min  [{done}/{len(specs)} done, "
+                      f"ETA {eta / 60:.0f} min]", file=sys.stderr, flush=True)  # fmt: skip
+                write_progress(out, specs, set(running))
+        for proc, _, _ in running.values():
+            proc.wait()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        write_progress(out, specs)
+    if stopping["signum"]:
+        name, took = signal.Signals(stopping["signum"]).name, (time.perf_counter() - start) / 60
+        print(f"srmt sweep: stopped by {name} after {took:.1f} min; run the same command again to continue",
+              file=sys.stderr)  # fmt: skip
+        return -stopping["signum"]
+    return failed
+
+
+def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: float = 1.5) -> dict[str, float]:
+    """Agent-steps/s of each distinct (regime config, core), measured like ``srmt bench train`` at the
+    per-job thread count, and the grid's time if no run stops early (an upper bound)."""
+    import tempfile
+
+    from .ppo.trainer import Trainer
+    from .threads import threads_per_job
+
+    threads = threads_per_job(jobs)
+    speeds: dict[tuple[str, str], float] = {}
+    for spec in specs:
+        key = (spec.regime, spec.core)
+        if key in speeds:
+            continue
+        cfg = replace(regime_config(spec, total_steps, threads), eval_every=0, stop_when_solved=0)
+        with tempfile.TemporaryDirectory() as tmp:
+            from .bench import calls_per_second
+
+            trainer = Trainer(cfg, tmp, progress=False)
+            speeds[key] = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=1)
+    seconds_total = sum(regime_config(s, total_steps).total_steps / speeds[(s.regime, s.core)] for s in specs)
+    return {"speeds": {f"{r}/{c}": round(v) for (r, c), v in speeds.items()}, "hours": seconds_total / jobs / 3600}
+
+
+def main(argv: list[str]) -> int:
+    """Child-process entry: ``python -m srmt.sweep '<json spec>'``."""
+    from .runfolder import Interrupted
+
+    args = json.loads(argv[0])
+    spec = RunSpec(args["regime"], args["reward"], args["core"], int(args["seed"]))
+    try:
+        summary = run_one(spec, Path(args["work"]), Path(args["out"]), args["total_steps"], int(args["threads"]))
+    except Interrupted as stop:
+        print(f"srmt sweep: {spec.name}: {stop}", file=sys.stderr)
+        return 128 + stop.signum
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
