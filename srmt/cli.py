@@ -70,6 +70,9 @@ def _train(args: argparse.Namespace) -> int:
         print(cfg.to_json())
         return 0
     check_writable(out, "out")
+    from .runfolder import check_run_folder
+
+    check_run_folder(out, resume=args.resume, force=args.force)
     print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, core {cfg.model.core}, "
           f"reward {cfg.reward}, {cfg.total_steps:,} agent-steps -> {out}", file=sys.stderr)  # fmt: skip
     last = train(cfg, out, resume=args.resume, force=args.force)
@@ -104,6 +107,7 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.runner import evaluate, evaluate_in_pogema
     from .eval.suites import parse_lengths, suite_cases
     from .ppo.trainer import policy_from_checkpoint, resolve_device
+    from .progress import progress_bar
 
     lengths = parse_lengths(args.lengths) if args.lengths else None
     suite = "custom" if lengths else args.suite
@@ -111,6 +115,9 @@ def _eval(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     if not args.checkpoint and not args.scripted:
         raise ValueError("eval: give --checkpoint RUN (one or more) or --scripted NAME")
+    if args.backend == "pogema" and args.scripted:
+        raise ValueError("backend: scripted baselines run on the srmt backend only")
+    check_writable(Path(args.out), "out", is_dir=False)  # before the episodes, not after
     jobs = [("checkpoint", c) for c in args.checkpoint or []] + [("scripted", s) for s in args.scripted or []]
     records = []
     for kind, what in jobs:
@@ -120,15 +127,17 @@ def _eval(args: argparse.Namespace) -> int:
             policy, cfg = policy_from_checkpoint(data, device)
             name = args.algorithm or cfg.model.core.upper()
             meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=cfg.model.core)
-            if args.backend == "pogema":
-                results = evaluate_in_pogema(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed)
-            else:
-                results = evaluate(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed, device=device)
+            with progress_bar(len(cases), f"{name} {Path(what).name}") as bar:
+                if args.backend == "pogema":
+                    results = evaluate_in_pogema(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed,
+                                                 progress=bar)  # fmt: skip
+                else:
+                    results = evaluate(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed, device=device,
+                                       progress=bar)  # fmt: skip
         else:
-            if args.backend == "pogema":
-                raise ValueError("backend: scripted baselines run on the srmt backend only")
             name, meta = {"path_following": "PathFollowing", "random": "Random"}.get(what, what), {}
-            results = evaluate(cases, scripted=what, torch_seed=args.torch_seed, device=device)
+            with progress_bar(len(cases), name) as bar:
+                results = evaluate(cases, scripted=what, torch_seed=args.torch_seed, device=device, progress=bar)
         for case, metrics in zip(cases, results):
             records.append(make_record(metrics, case.length, case.seed, algorithm=name, suite=suite,
                                        greedy=args.greedy, backend=args.backend, **meta))  # fmt: skip
@@ -143,12 +152,14 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from .eval.results import markdown_report, read_results
+    from .eval.results import markdown_report
 
     compare = tuple(args.compare.split(",")) if args.compare else None
     if compare is not None and len(compare) != 2:
         raise ValueError(f"compare: expected two method names like SRMT,RMT, got {args.compare!r}")
-    text = markdown_report(read_results(args.results), compare, args.metric)
+    if args.out:
+        check_writable(Path(args.out), "out", is_dir=False)
+    text = markdown_report(_records(args), compare, args.metric)
     if args.out:
         Path(args.out).write_text(text)
     print(text)
@@ -157,12 +168,28 @@ def _report(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from .eval.plots import bars_by_reward, generalisation
-    from .eval.results import read_results
 
-    records = read_results(args.results)
+    check_writable(Path(args.out), "out")
+    records = _records(args)
     for path in bars_by_reward(records, args.out) + generalisation(records, args.out):
         print(path)
     return 0
+
+
+def _records(args: argparse.Namespace) -> list[dict]:
+    """The records of ``args.results``, kept to ``--reward``/``--regime`` when given."""
+    from .eval.results import read_results
+
+    records = read_results(args.results)
+    for field in ("reward", "regime"):
+        wanted = getattr(args, field, None)
+        if wanted:
+            kept = [r for r in records if str(r.get(field, "")) in (wanted, "")]  # scripted floors have none
+            if not any(r.get(field) == wanted for r in kept):
+                found = sorted({str(r.get(field)) for r in records if r.get(field)})
+                raise ValueError(f"{field}: no records with {field} {wanted!r}; found {', '.join(found) or 'none'}")
+            records = kept
+    return records
 
 
 def _policy_of(checkpoint: str):
@@ -173,10 +200,14 @@ def _policy_of(checkpoint: str):
 
 
 def _render(args: argparse.Namespace) -> int:
+    from .progress import progress_bar
     from .viz.render import render_episode, write_episode
 
     if bool(args.checkpoint) == bool(args.scripted):
         raise ValueError("render: give exactly one of --checkpoint RUN or --scripted NAME")
+    if Path(args.out).suffix not in (".svg", ".gif"):
+        raise ValueError(f"out: {args.out} must end in .svg or .gif")
+    check_writable(Path(args.out), "out", is_dir=False)
     policy, name = None, args.scripted
     if args.checkpoint:
         policy, cfg = _policy_of(args.checkpoint)
@@ -187,8 +218,9 @@ def _render(args: argparse.Namespace) -> int:
             map_text = Path(args.map).read_text()
         except FileNotFoundError:
             raise ValueError(f"map: {args.map} does not exist") from None
-    ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed, map_text=map_text,
-                        max_steps=args.steps, greedy=args.greedy)  # fmt: skip
+    with progress_bar(0, "render", unit="step") as bar:
+        ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
+                            map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar)  # fmt: skip
     where = args.map or f"bottleneck L={args.length} seed={args.seed}"
     path = write_episode(ep, args.out, title=f"{name} on {where}")
     m = ep.metrics
@@ -198,11 +230,17 @@ def _render(args: argparse.Namespace) -> int:
 
 def _analyze_memory(args: argparse.Namespace) -> int:
     from .eval.suites import parse_lengths
+    from .progress import progress_bar
     from .viz.memory import analyze_memory
 
-    policy, cfg = _policy_of(args.checkpoint)
     lengths = parse_lengths(args.lengths)
-    summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds), title=cfg.model.core.upper())
+    if args.seeds < 1:
+        raise ValueError(f"seeds: must be at least 1, got {args.seeds}")
+    check_writable(Path(args.out), "out")
+    policy, cfg = _policy_of(args.checkpoint)
+    with progress_bar(len(lengths) * args.seeds, "analyze-memory") as bar:
+        summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds),
+                                 title=cfg.model.core.upper(), progress=bar)  # fmt: skip
     print(
         f"{summary['steps']} steps: Pearson r = {summary['pearson_r']:.3f} (p = {summary['pearson_p']:.2g}), "
         f"Spearman rho = {summary['spearman_rho']:.3f} (p = {summary['spearman_p']:.2g}); plot in {args.out}"
@@ -313,15 +351,19 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--device", default="cpu")
     ev.add_argument("--out", default="results.json", help="records (JSON list) and a CSV beside it")
     ev.set_defaults(func=_eval)
-    rep = sub.add_parser("report", help="Markdown table with 95% intervals, and a Wilcoxon test")
+    rep = sub.add_parser("report", help="Markdown table with 95%% intervals, and a Wilcoxon test")
     rep.add_argument("results", nargs="+")
     rep.add_argument("--compare", help="two methods to test, e.g. SRMT,RMT")
     rep.add_argument("--metric", default="CSR", help="metric of the paired test")
     rep.add_argument("--out", help="also write the Markdown here")
+    rep.add_argument("--reward", help="only the records of this training reward (and the scripted floors)")
+    rep.add_argument("--regime", help="only the records of this sweep regime (ours, paper)")
     rep.set_defaults(func=_report)
     plot = sub.add_parser("plot", help="the paper's figures 2 and 3 as PNG and SVG")
     plot.add_argument("results", nargs="+")
     plot.add_argument("--out", default="figures", help="folder for the figures")
+    plot.add_argument("--reward", help="only the records of this training reward (and the scripted floors)")
+    plot.add_argument("--regime", help="only the records of this sweep regime (ours, paper)")
     plot.set_defaults(func=_plot)
     ren = sub.add_parser("render", help="an animated episode as SVG or GIF")
     ren.add_argument("--checkpoint", help="run folder or checkpoint file")

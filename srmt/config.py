@@ -196,6 +196,7 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
         flag = "--" + f.name.replace("_", "-")
         text = docs[cls].get(f.name, "")
         text = f"{text} (default: from the preset)" if text else "default: from the preset"
+        text = text.replace("%", "%%")  # argparse formats help texts with %
         if isinstance(default, bool):
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=text)
         else:

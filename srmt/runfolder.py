@@ -24,22 +24,30 @@ class Interrupted(Exception):
         super().__init__(f"stopped by {name}; checkpoint {checkpoint}; continue with: srmt train --out {out} --resume")
 
 
+def check_run_folder(out: Path, resume: bool, force: bool) -> list[str]:
+    """The one-line error for a run folder that cannot be started or resumed as asked; changes
+    nothing. Returns the run files present in ``out``."""
+    present = [name for name in RUN_FILES if (out / name).exists()]
+    has_checkpoint = bool(list_checkpoints(out / "checkpoints"))
+    if resume and not has_checkpoint:
+        if present:
+            raise ValueError(f"resume: no checkpoint in {out} (the run stopped before its first one); "
+                             "start it again with --force")  # fmt: skip
+        raise ValueError(f"resume: no checkpoint in {out}; there is no run to continue")
+    if not resume and present and not force:
+        what = "a run" if has_checkpoint else "a run's logs but no checkpoint"
+        hint = "continue it with --resume, replace it with --force, or pick another --out"
+        raise ValueError(f"out: {out} already holds {what}; {hint}")
+    return present
+
+
 def prepare_run_folder(out: Path, resume: bool, force: bool) -> dict[str, Any] | None:
     """Checks ``out`` for a fresh run, clears it with ``force``, or loads the checkpoint to resume
     (the newest readable one). Stale temporaries of interrupted writes are removed either way."""
+    present = check_run_folder(out, resume, force)
     remove_stale_temporaries(out, out / "checkpoints")
-    present = [name for name in RUN_FILES if (out / name).exists()]
     if resume:
-        if not list_checkpoints(out / "checkpoints"):
-            if present:
-                raise ValueError(f"resume: no checkpoint in {out} (the run stopped before its first one); "
-                                 "start it again with --force")  # fmt: skip
-            raise ValueError(f"resume: no checkpoint in {out}; there is no run to continue")
         return load_newest_good(out / "checkpoints")
-    if present and not force:
-        what = "a run" if list_checkpoints(out / "checkpoints") else "a run's logs but no checkpoint"
-        hint = "continue it with --resume, replace it with --force, or pick another --out"
-        raise ValueError(f"out: {out} already holds {what}; {hint}")
     for name in present:
         path = out / name
         shutil.rmtree(path) if path.is_dir() else path.unlink()

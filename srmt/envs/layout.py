@@ -125,6 +125,9 @@ def make_layout(
         obstacles = as_obstacles(grid)
     if starts is None or goals is None:
         raise ValueError("starts/goals: both must be given (or written into the ASCII map)")
+    if not len(starts):
+        raise ValueError("map: no agents; mark each agent's start with a lower-case letter (a-z) and its goal "
+                         "with the same letter in upper case (A-Z)")  # fmt: skip
     starts_arr = np.asarray(starts, dtype=np.int64).reshape(-1, 2) if len(starts) else np.zeros((0, 2), np.int64)
     goals_arr = np.asarray(goals, dtype=np.int64)
     if goals_arr.ndim == 2:

@@ -35,7 +35,7 @@ def bars_by_reward(records: list[dict], out: str | Path) -> list[Path]:
             xs, ys, errs = [], [], []
             for i, reward in enumerate(rewards):
                 row = summary.get((method, reward), {}).get("all")
-                if row is None:
+                if row is None or row[metric] is None:
                     continue
                 mean, lo, hi = row[metric]
                 xs.append(i + (j - (len(methods) - 1) / 2) * width)
@@ -49,7 +49,8 @@ def bars_by_reward(records: list[dict], out: str | Path) -> list[Path]:
             ax.set_ylim(0, 1.05)
         ax.set_title(f"{metric} ({note})")
     axes[0].legend(fontsize=8)
-    fig.suptitle("Bottleneck: scores by reward (mean over test episodes, 95% interval)")
+    fig.suptitle("Bottleneck: scores by reward (mean, 95% interval)")
+    fig.tight_layout(rect=(0, 0, 1, 0.93))  # room for the title above the panels' own titles
     return _save(fig, Path(out), "fig2_scores_by_reward")
 
 
@@ -63,7 +64,9 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
         for ax, (metric, note) in zip(row_axes, METRICS):
             for key in methods:
                 by_length = summary[key]
-                Ls = sorted(L for L in by_length if L != "all")
+                Ls = sorted(L for L in by_length if L != "all" and by_length[L][metric] is not None)
+                if not Ls:
+                    continue
                 mean = [by_length[L][metric][0] for L in Ls]
                 lo = [by_length[L][metric][1] for L in Ls]
                 hi = [by_length[L][metric][2] for L in Ls]

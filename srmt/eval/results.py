@@ -59,6 +59,8 @@ def read_results(paths: Sequence[str | Path]) -> list[dict]:
         if not isinstance(data, list) or not all(isinstance(r, dict) and "metrics" in r for r in data):
             raise ValueError(f"results: {p} is not a list of evaluation records")
         records.extend(data)
+    if not records:
+        raise ValueError(f"results: no records in {', '.join(map(str, paths))}; nothing to report")
     suites = sorted({str(r.get("suite")) for r in records})
     if len(suites) > 1:
         mixed = ", ".join(suites)
@@ -73,7 +75,8 @@ def _key(r: dict) -> tuple[str, str]:
 def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS) -> dict:
     """For each (algorithm, reward) and corridor length (and ``"all"``), each metric's mean and 95%
     interval over training seeds (each seed's mean over its test episodes first); with a single
-    training seed, over the test episodes."""
+    training seed, over the test episodes. A metric that no record of a group holds (POGEMA's own
+    metrics have no SoC, say) is None there."""
     groups: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for r in records:
         L = r["env_grid_search"]["corridor_length"]
@@ -85,11 +88,14 @@ def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS) -> 
         for L, by_seed in by_length.items():
             row = {}
             for m in metrics:
-                if len(by_seed) > 1:
-                    values = [np.mean([r["metrics"][m] for r in rs]) for rs in by_seed.values()]
+                having = {seed: [r["metrics"][m] for r in rs if m in r["metrics"]] for seed, rs in by_seed.items()}
+                having = {seed: v for seed, v in having.items() if v}
+                if not having:
+                    row[m] = None
+                elif len(having) > 1:
+                    row[m] = mean_ci([float(np.mean(v)) for v in having.values()])
                 else:
-                    values = [r["metrics"][m] for rs in by_seed.values() for r in rs]
-                row[m] = mean_ci(values)
+                    row[m] = mean_ci([x for v in having.values() for x in v])
             row["train_seeds"] = len(by_seed)
             out[key][L] = row
     return out
@@ -101,7 +107,8 @@ def paired_test(records: list[dict], a: str, b: str, metric: str = "CSR") -> dic
     cells: dict = defaultdict(lambda: defaultdict(list))
     for r in records:
         g = r["env_grid_search"]
-        cells[r["algorithm"]][(g["corridor_length"], g["seed"])].append(r["metrics"][metric])
+        if metric in r["metrics"]:
+            cells[r["algorithm"]][(g["corridor_length"], g["seed"])].append(r["metrics"][metric])
     for name in (a, b):
         if name not in cells:
             raise ValueError(f"compare: no records of algorithm {name!r}; found {', '.join(sorted(cells))}")
@@ -133,8 +140,8 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
             for m in methods:
                 row = summary[m].get(L)
                 for name in ("CSR", "ISR", "SoC"):
-                    if row is None:
-                        cells.append("")
+                    if row is None or row[name] is None:
+                        cells.append("\u2014" if row is not None else "")
                         continue
                     mean, lo, hi = row[name]
                     digits = 0 if name == "SoC" else 2

@@ -49,9 +49,9 @@ def scripted_act_fn(env: GridEnv, name: str, seeds: torch.Tensor) -> ActFn:
 
 
 @torch.no_grad()
-def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor) -> dict[str, torch.Tensor]:
+def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor, progress=None) -> dict[str, torch.Tensor]:
     """One episode per environment (``env`` built with ``auto_reset=False``). Returns each metric as a
-    (B,) tensor, in environment order."""
+    (B,) tensor, in environment order. ``progress`` (a tqdm bar) counts finished episodes."""
     if env.auto_reset:
         raise ValueError("env: run_episodes needs an engine built with auto_reset=False")
     obs, info = env.reset()
@@ -71,6 +71,8 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor) -> dict[str, tor
             for k in METRIC_KEYS:
                 results[k][ids] = ep[k][fresh]
             recorded[ids] = True
+            if progress is not None:
+                progress.update(len(ids))
         reset, active = torch.zeros_like(reset), info["active"]
     return results
 
@@ -98,8 +100,10 @@ def evaluate(
     torch_seed: int = 0,
     device: str | torch.device = "cpu",
     observation: str = "srmt",
+    progress=None,
 ) -> list[dict[str, float]]:
-    """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline."""
+    """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline.
+    ``progress`` (a tqdm bar) counts finished episodes."""
     out: list[dict[str, float] | None] = [None] * len(cases)
     for ids in _batches(cases):
         batch = [cases[i] for i in ids]
@@ -111,7 +115,7 @@ def evaluate(
         else:
             act = scripted_act_fn(env, scripted, seeds)
             state = torch.zeros(env.B, env.N, 0, device=device)
-        metrics = run_episodes(env, act, state)
+        metrics = run_episodes(env, act, state, progress)
         for k, i in enumerate(ids):
             out[i] = {key: float(metrics[key][k]) for key in METRIC_KEYS}
     return out  # type: ignore[return-value]
@@ -130,7 +134,7 @@ def evaluate_policy(policy: ActorCritic, env: GridEnv, greedy: bool, seed: int =
 
 @torch.no_grad()
 def evaluate_in_pogema(
-    cases: Sequence[Case], policy: ActorCritic, *, greedy: bool = False, torch_seed: int = 0
+    cases: Sequence[Case], policy: ActorCritic, *, greedy: bool = False, torch_seed: int = 0, progress=None
 ) -> list[dict[str, float]]:
     """Plays each case in a real ``pogema_v0`` environment: pogema moves the agents and reports the
     metrics; our policy sees the SRMT observation computed from pogema's grid at every step (through
@@ -165,6 +169,8 @@ def evaluate_in_pogema(
             reset = torch.zeros_like(reset)
             if all(terminated) or all(truncated):
                 results.append({k: float(v) for k, v in infos[0]["metrics"].items()})
+                if progress is not None:
+                    progress.update(1)
                 break
     return results
 

@@ -13,7 +13,7 @@ from scipy import stats
 from .render import render_episode
 
 
-def memory_distances(policy, lengths, seeds, greedy: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def memory_distances(policy, lengths, seeds, greedy: bool = False, progress=None) -> tuple[np.ndarray, np.ndarray]:
     """(cosine distance, grid distance) of agents 0 and 1 at every step where both are active."""
     if not getattr(policy.core, "memory", False):
         raise ValueError(f"checkpoint: core {policy.cfg.core!r} has no memory to analyse (use srmt or rmt)")
@@ -28,16 +28,20 @@ def memory_distances(policy, lengths, seeds, greedy: bool = False) -> tuple[np.n
             cosine = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) + 1e-12)
             cos.append(1.0 - cosine)
             grid.append(np.abs(p[:, 0] - p[:, 1]).sum(1))
+            if progress is not None:
+                progress.update(1)
     return np.concatenate(cos), np.concatenate(grid)
 
 
-def analyze_memory(policy, out: str | Path, lengths=(5, 10, 20, 30), seeds=range(10), title: str = "") -> dict:
+def analyze_memory(
+    policy, out: str | Path, lengths=(5, 10, 20, 30), seeds=range(10), title: str = "", progress=None
+) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cos, grid = memory_distances(policy, lengths, seeds)
+    cos, grid = memory_distances(policy, lengths, seeds, progress=progress)
     if len(cos) < 3:
         raise ValueError("analyze-memory: fewer than 3 steps with both agents active; nothing to correlate")
     pearson = stats.pearsonr(grid, cos)

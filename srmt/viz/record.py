@@ -26,8 +26,9 @@ class Episode:
 
 
 @torch.no_grad()
-def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: int = 0) -> Episode:
-    """Plays environment 0 of ``env`` (built with ``auto_reset=False``) to its end."""
+def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: int = 0, progress=None) -> Episode:
+    """Plays environment 0 of ``env`` (built with ``auto_reset=False``) to its end; ``progress`` (a
+    tqdm bar) counts steps."""
     if env.auto_reset:
         raise ValueError("env: record_episode needs an engine built with auto_reset=False")
     obs, info = env.reset()
@@ -46,6 +47,8 @@ def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: in
             memories.append(state[0, :n, :memory_dim].cpu().numpy())
         obs, _, _, _, info = env.step(actions)
         step += 1
+        if progress is not None:
+            progress.update(1)
         reset = torch.zeros_like(reset)
         positions.append(where())
         active.append(env.active[0, :n].cpu().numpy())

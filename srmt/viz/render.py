@@ -26,6 +26,7 @@ def render_episode(
     max_steps: int | None = None,
     greedy: bool = False,
     torch_seed: int = 0,
+    progress=None,
 ) -> Episode:
     if map_text is not None:
         layout = make_layout(map_text, max_episode_steps=max_steps or 256)
@@ -40,7 +41,9 @@ def render_episode(
     else:
         act = scripted_act_fn(env, scripted or "path_following", seeds)
         state, memory_dim = torch.zeros(1, env.N, 0), 0
-    return record_episode(env, act, state, memory_dim)
+    if progress is not None:
+        progress.reset(total=layout.max_episode_steps)
+    return record_episode(env, act, state, memory_dim, progress)
 
 
 def write_episode(ep: Episode, out: str | Path, title: str = "") -> Path:

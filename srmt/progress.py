@@ -1,0 +1,14 @@
+"""Progress bars of the command line (tqdm, on stderr, for every command that runs for more than a few
+seconds). Library calls get none unless they pass one in."""
+
+from __future__ import annotations
+
+import sys
+
+from tqdm import tqdm
+
+
+def progress_bar(total: int, desc: str, unit: str = "episode") -> tqdm:
+    # delay: quick commands (and errors found in the first second) print no bar at all
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, mininterval=0.5, delay=1.0,
+                leave=False)  # fmt: skip
