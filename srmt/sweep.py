@@ -107,12 +107,13 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     finally:
         _write_json(wall_file, {"train_s": wall + time.perf_counter() - start})
     train_s = wall + time.perf_counter() - start
-    suite = "bottleneck-test" if spec.regime != "smoke" else "bottleneck-quick"
+    # The smoke regime only tests the runner: two short corridors instead of the 580 test episodes.
+    suite, lengths = ("bottleneck-test", None) if spec.regime != "smoke" else ("custom", [3, 5])
     best = folder / "best.pt" if (folder / "best.pt").exists() else folder
     data = load_checkpoint(best)
     policy, _ = policy_from_checkpoint(data)
     start = time.perf_counter()
-    cases = suite_cases(suite)
+    cases = suite_cases(suite, lengths)
     results = evaluate(cases, policy)
     eval_s = time.perf_counter() - start
     records = [

@@ -103,6 +103,8 @@ class Trainer:
         cfg = self.cfg
         last_log: dict[str, float] = {}
         start, steps_at_start = time.perf_counter(), self.agent_steps
+        if cfg.stop_when_solved and self.solved_streak >= cfg.stop_when_solved:
+            return {"agent_steps": self.agent_steps, "stopped_early": True}  # a resumed run that had stopped
         with stop_signals() as stop:
             while self.update < self.total_updates:
                 losses = self.update_once()

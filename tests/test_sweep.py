@@ -1,0 +1,69 @@
+"""srmt sweep: the grid, its dry run, and a tiny real sweep that is killed and finished by a re-run."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+from srmt.sweep import RunSpec, grid, regime_config
+
+SWEEP = ["sweep", "--regimes", "smoke", "--cores", "srmt,gru", "--rewards", "sparse", "--seeds", "1,2", "--jobs", "2",
+         "--out", "out", "--work", "work", "--total-steps", "25600"]  # fmt: skip
+
+
+def test_grid_order_completes_a_comparison_per_stretch():
+    specs = grid(["srmt", "rmt"], ["sparse", "directional"], [1, 2], ["ours", "paper"])
+    assert [s.name for s in specs[:4]] == ["ours-sparse-srmt-s1", "ours-sparse-rmt-s1", "paper-sparse-srmt-s1",
+                                           "paper-sparse-rmt-s1"]  # fmt: skip
+    assert all(s.reward == "sparse" for s in specs[:8]) and len(specs) == 16
+
+
+def test_paper_regime_applies_the_reference_behaviours():
+    ours = regime_config(RunSpec("ours", "sparse", "srmt", 1))
+    paper = regime_config(RunSpec("paper", "sparse", "srmt", 1))
+    assert (ours.lr, ours.instances, ours.model.attn_mask) == (1e-3, "fresh", "full")
+    assert (paper.lr, paper.instances, paper.num_envs) == (1.3e-4, "fixed", 1024)
+    assert (paper.model.attn_mask, paper.model.memory_grad, paper.model.reset_memory) == ("causal", "detach", False)
+    gru = regime_config(RunSpec("paper", "sparse", "gru", 1))
+    assert gru.model.memory_grad == "through" and gru.model.reset_memory  # sample-factory's GRU: BPTT, resets
+    # one early-stopping rule for all, evaluations ~410k agent-steps apart in both regimes
+    assert ours.stop_when_solved == paper.stop_when_solved > 0
+    assert ours.eval_every * 512 * 16 == paper.eval_every * 1024 * 16
+
+
+def srmt(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def test_dry_run_prints_the_grid_and_an_estimate(tmp_path):
+    proc = srmt(*SWEEP, "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "smoke-sparse-gru-s2" in proc.stdout and "estimated total:" in proc.stdout
+    assert not (tmp_path / "out").exists()
+
+
+def test_killed_sweep_finishes_on_rerun_without_redoing_finished_runs(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "srmt", *SWEEP], cwd=tmp_path, stderr=subprocess.PIPE, text=True)
+    summaries = tmp_path / "out" / "summary"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (summaries.exists() and list(summaries.glob("*.json"))):
+        time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "run the same command again to continue" in err
+    first = {p.name: p.read_bytes() for p in summaries.glob("*.json")}
+    assert 1 <= len(first) < 4
+    again = srmt(*SWEEP, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert f"{len(first)} finished, {4 - len(first)} to run" in again.stderr
+    done = {p.name: p.read_bytes() for p in summaries.glob("*.json")}
+    assert len(done) == 4 and all(done[name] == data for name, data in first.items())
+    for name in done:
+        records = json.loads((tmp_path / "out" / "records" / name).read_text())
+        assert len(records) == 20 and {r["regime"] for r in records} == {"smoke"}
+        assert json.loads(done[name])["agent_steps"] == 25600
+    assert "4 of 4 runs finished" in (tmp_path / "out" / "progress.md").read_text()
