@@ -254,6 +254,7 @@ def _quickstart(args: argparse.Namespace) -> int:
     from .eval.suites import parse_lengths
     from .quickstart import quickstart
 
+    check_writable(Path(args.out), "out")
     start = time.perf_counter()
     cores = tuple(args.cores.split(","))
     table = quickstart(args.out, steps=args.steps, cores=cores, lengths=tuple(parse_lengths(args.lengths)),
