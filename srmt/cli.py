@@ -73,11 +73,16 @@ def _train(args: argparse.Namespace) -> int:
     from .runfolder import check_run_folder
 
     check_run_folder(out, resume=args.resume, force=args.force)
-    print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, core {cfg.model.core}, "
-          f"reward {cfg.reward}, {cfg.total_steps:,} agent-steps -> {out}", file=sys.stderr)  # fmt: skip
+    from .distributed import from_environment
+
+    main_process = from_environment().main
+    if main_process:
+        print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, core {cfg.model.core}, "
+              f"reward {cfg.reward}, {cfg.total_steps:,} agent-steps -> {out}", file=sys.stderr)  # fmt: skip
     last = train(cfg, out, resume=args.resume, force=args.force)
     keys = ("agent_steps", "charts/sps", "charts/CSR", "charts/ISR", "charts/reward", "stopped_early")
-    print(json.dumps({k: last[k] for k in keys if k in last}))
+    if main_process:
+        print(json.dumps({k: last[k] for k in keys if k in last}))
     return 0
 
 
@@ -100,8 +105,10 @@ def check_writable(path: Path, what: str, is_dir: bool = True) -> None:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    import functools
     import time
 
+    from . import distributed
     from .checkpoint import load_checkpoint
     from .eval.results import make_record, write_results
     from .eval.runner import evaluate, evaluate_in_pogema
@@ -112,7 +119,9 @@ def _eval(args: argparse.Namespace) -> int:
     lengths = parse_lengths(args.lengths) if args.lengths else None
     suite = "custom" if lengths else args.suite
     cases = suite_cases(args.suite, lengths)
-    device = resolve_device(args.device)
+    ctx = distributed.from_environment()  # under torchrun the cases are split between the processes
+    device = resolve_device(args.device, ctx.local_rank)
+    distributed.init(ctx, device)
     if not args.checkpoint and not args.scripted:
         raise ValueError("eval: give --checkpoint RUN (one or more) or --scripted NAME")
     if args.backend == "pogema" and args.scripted:
@@ -127,17 +136,22 @@ def _eval(args: argparse.Namespace) -> int:
             policy, cfg = policy_from_checkpoint(data, device)
             name = args.algorithm or cfg.model.core.upper()
             meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=cfg.model.core)
-            with progress_bar(len(cases), f"{name} {Path(what).name}") as bar:
+            shard = len(cases[ctx.rank :: ctx.world])
+            with progress_bar(shard, f"{name} {Path(what).name}", disable=not ctx.main) as bar:
                 if args.backend == "pogema":
-                    results = evaluate_in_pogema(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed,
-                                                 progress=bar)  # fmt: skip
+                    run = functools.partial(evaluate_in_pogema, policy=policy, greedy=args.greedy,
+                                            torch_seed=args.torch_seed, progress=bar)  # fmt: skip
                 else:
-                    results = evaluate(cases, policy, greedy=args.greedy, torch_seed=args.torch_seed, device=device,
-                                       progress=bar)  # fmt: skip
+                    run = functools.partial(evaluate, policy=policy, greedy=args.greedy, torch_seed=args.torch_seed,
+                                            device=device, progress=bar)  # fmt: skip
+                results = distributed.map_sharded(run, cases, ctx)
         else:
             name, meta = {"path_following": "PathFollowing", "random": "Random"}.get(what, what), {}
-            with progress_bar(len(cases), name) as bar:
-                results = evaluate(cases, scripted=what, torch_seed=args.torch_seed, device=device, progress=bar)
+            with progress_bar(len(cases[ctx.rank :: ctx.world]), name, disable=not ctx.main) as bar:
+                run = functools.partial(
+                    evaluate, scripted=what, torch_seed=args.torch_seed, device=device, progress=bar
+                )
+                results = distributed.map_sharded(run, cases, ctx)
         for case, metrics in zip(cases, results):
             records.append(make_record(metrics, case.length, case.seed, algorithm=name, suite=suite,
                                        greedy=args.greedy, backend=args.backend, **meta))  # fmt: skip
@@ -145,7 +159,10 @@ def _eval(args: argparse.Namespace) -> int:
         csr = sum(r["CSR"] for r in results) / len(results)
         isr = sum(r["ISR"] for r in results) / len(results)
         summary = f"{len(cases)} episodes in {took:.1f} s  CSR {csr:.3f}  ISR {isr:.3f}"
-        print(f"{name:<14} {what}: {summary}", file=sys.stderr)
+        if ctx.main:
+            print(f"{name:<14} {what}: {summary}", file=sys.stderr)
+    if not ctx.main:  # rank 0 writes the one records file
+        return 0
     json_path, csv_path = write_results(records, args.out)
     print(f"wrote {json_path} and {csv_path}", file=sys.stderr)
     return 0
@@ -415,13 +432,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import os
+
     from .runfolder import Interrupted
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except Interrupted as stop:
-        print(f"srmt: {stop}", file=sys.stderr)
+        if os.environ.get("RANK", "0") == "0":  # one message for a distributed run, from rank 0
+            print(f"srmt: {stop}", file=sys.stderr)
         return 128 + stop.signum
     except KeyboardInterrupt:
         print("srmt: interrupted", file=sys.stderr)

@@ -8,7 +8,7 @@ import sys
 from tqdm import tqdm
 
 
-def progress_bar(total: int, desc: str, unit: str = "episode") -> tqdm:
+def progress_bar(total: int, desc: str, unit: str = "episode", disable: bool = False) -> tqdm:
     # delay: quick commands (and errors found in the first second) print no bar at all
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, mininterval=0.5, delay=1.0,
-                leave=False)  # fmt: skip
+                leave=False, disable=disable)  # fmt: skip

@@ -18,10 +18,11 @@ RUN_FILES = (*LOG_FILES, "config.json", "best.pt", "checkpoints")
 class Interrupted(Exception):
     """A run stopped by SIGINT/SIGTERM after writing a checkpoint."""
 
-    def __init__(self, signum: int, checkpoint: Path | None, out: Path):
+    def __init__(self, signum: int, checkpoint: Path | None, out: Path, launcher: str = ""):
         self.signum, self.checkpoint, self.out = signum, checkpoint, out
         name = signal.Signals(signum).name
-        super().__init__(f"stopped by {name}; checkpoint {checkpoint}; continue with: srmt train --out {out} --resume")
+        command = f"{launcher + ' ' if launcher else ''}srmt train --out {out} --resume"
+        super().__init__(f"stopped by {name}; checkpoint {checkpoint}; continue with: {command}")
 
 
 def check_run_folder(out: Path, resume: bool, force: bool) -> list[str]:

@@ -45,7 +45,9 @@ class GridEnv:
     info``, all ``(B, N, ...)`` tensors on ``device``. Finished environments are reset inside
     ``step`` (when ``auto_reset``); ``info["final_obs"]`` then holds their last observation and
     ``info["episode"]`` their metrics. ``layout_fn(env_index, rng)`` draws the next instance of an
-    environment; without it each environment replays its initial layout.
+    environment; without it each environment replays its initial layout. Each environment draws from
+    a random stream of its own, seeded by the reset seed and its global index ``env_offset + b``, so
+    that an environment's instances do not depend on how many others share its batch or process.
     """
 
     def __init__(
@@ -62,6 +64,7 @@ class GridEnv:
         num_agents: int | None = None,
         observation: str = "pogema",
         reward: str = "env",
+        env_offset: int = 0,
     ):
         if not isinstance(obs_radius, int) or obs_radius < 1:
             raise ValueError(f"obs_radius: must be an integer >= 1, got {obs_radius!r}")
@@ -117,7 +120,8 @@ class GridEnv:
         self.on_goal_since = torch.zeros(B, N, dtype=torch.long, device=dev)  # 1-based; 0 = not on goal
         # The initial state of each environment's current episode; resets copy from it.
         self._init = {}
-        self._rng = np.random.default_rng()
+        self.env_offset = env_offset
+        self._rngs = self._streams(None)
         self.map_keys = [0] * B  # identifies each environment's map, for the path cache
         self._load(torch.arange(B), self.layouts)
         needs_paths = observation in NEEDS_PATHS or reward in REWARD_NEEDS_PATHS
@@ -212,7 +216,7 @@ class GridEnv:
     def _new_episodes(self, mask: torch.Tensor) -> None:
         if self.layout_fn is not None:
             ids = mask.nonzero().squeeze(1)
-            layouts = [self.layout_fn(int(i), self._rng) for i in ids.tolist()]
+            layouts = [self.layout_fn(int(i), self._rngs[int(i)]) for i in ids.tolist()]
             for i, lay in zip(ids.tolist(), layouts):
                 self.layouts[i] = lay
             self._load(ids, layouts)
@@ -229,8 +233,13 @@ class GridEnv:
         """Canvas flat index -> (row, col) in map coordinates (without the border)."""
         return flat // self.W - self.r, flat % self.W - self.r
 
+    def _streams(self, seed: int | None) -> list[np.random.Generator]:
+        if seed is None:
+            return [np.random.default_rng() for _ in range(self.B)]
+        return [np.random.default_rng([seed, self.env_offset + b]) for b in range(self.B)]
+
     def reset(self, seed: int | None = None) -> tuple[torch.Tensor, dict]:
-        self._rng = np.random.default_rng(seed)
+        self._rngs = self._streams(seed)
         all_envs = torch.ones(self.B, dtype=torch.bool, device=self.device)
         if self.layout_fn is not None:
             self._new_episodes(all_envs)

@@ -67,14 +67,19 @@ def bottleneck_train_env(
     lengths: Sequence[int] = TRAIN_LENGTHS,
     episode_steps: int = TRAIN_EPISODE_STEPS,
     device: str | torch.device = "cpu",
+    env_offset: int = 0,
+    total_envs: int | None = None,
 ) -> GridEnv:
-    """Training environments: env b runs map ``lengths[b % len(lengths)]``."""
+    """Training environments ``env_offset .. env_offset + num_envs - 1`` of ``total_envs`` (all, by
+    default): environment g runs map ``lengths[g % len(lengths)]``. A process of a distributed run
+    holds one slice; the slices together are exactly the environments of a one-process run."""
     if instances not in INSTANCES:
         raise ValueError(f"instances: unknown value {instances!r}; valid: {', '.join(INSTANCES)}")
     if num_envs < 1:
         raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
-    slot_length = [lengths[b % len(lengths)] for b in range(num_envs)]
-    first_seeds = np.random.default_rng(seed).integers(0, 2**31, size=num_envs)
+    total_envs = total_envs or num_envs
+    slot_length = [lengths[(env_offset + b) % len(lengths)] for b in range(num_envs)]
+    first_seeds = np.random.default_rng(seed).integers(0, 2**31, size=total_envs)[env_offset : env_offset + num_envs]
     layouts = [bottleneck_layout(L, int(s), episode_steps) for L, s in zip(slot_length, first_seeds)]
 
     def fresh(b: int, rng: np.random.Generator):
@@ -86,6 +91,7 @@ def bottleneck_train_env(
         reward=reward,
         observation=observation,
         device=device,
+        env_offset=env_offset,
         **ENGINE_SETTINGS,
     )
 
@@ -110,21 +116,32 @@ TASKS = ("bottleneck", "corridor")
 
 
 def corridor_train_env(
-    num_envs: int, *, reward: str = "sparse", episode_steps: int = 6, device: str | torch.device = "cpu"
+    num_envs: int,
+    *,
+    reward: str = "sparse",
+    episode_steps: int = 6,
+    device: str | torch.device = "cpu",
+    env_offset: int = 0,
 ) -> GridEnv:
     """One agent walking a 5-cell corridor to its far end: the smallest task that needs learning (a
     random policy rarely gets there within ``episode_steps``)."""
     from .layout import make_layout
 
     layout = make_layout(CORRIDOR, max_episode_steps=episode_steps)
-    return GridEnv([layout] * num_envs, reward=reward, observation="srmt", device=device, **ENGINE_SETTINGS)
+    return GridEnv([layout] * num_envs, reward=reward, observation="srmt", device=device, env_offset=env_offset,
+                   **ENGINE_SETTINGS)  # fmt: skip
 
 
-def make_train_env(cfg, device: str | torch.device = "cpu") -> GridEnv:
-    """The training environments a ``TrainConfig`` asks for."""
+def make_train_env(cfg, device: str | torch.device = "cpu", rank: int = 0, world: int = 1) -> GridEnv:
+    """The training environments a ``TrainConfig`` asks for; with ``world`` processes, process
+    ``rank``'s equal slice of them."""
+    per_rank = cfg.num_envs // world
+    offset = rank * per_rank
     if cfg.task == "bottleneck":
-        return bottleneck_train_env(cfg.num_envs, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
-                                    episode_steps=cfg.episode_steps, device=device)  # fmt: skip
+        return bottleneck_train_env(per_rank, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
+                                    episode_steps=cfg.episode_steps, device=device, env_offset=offset,
+                                    total_envs=cfg.num_envs)  # fmt: skip
     if cfg.task == "corridor":
-        return corridor_train_env(cfg.num_envs, reward=cfg.reward, episode_steps=cfg.episode_steps, device=device)
+        return corridor_train_env(per_rank, reward=cfg.reward, episode_steps=cfg.episode_steps, device=device,
+                                  env_offset=offset)  # fmt: skip
     raise ValueError(f"task: unknown name {cfg.task!r}; valid: {', '.join(TASKS)}")

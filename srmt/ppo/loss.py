@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -16,8 +17,14 @@ class LossParts(NamedTuple):
     clip_frac: torch.Tensor
 
 
-def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+def _identity(x: torch.Tensor) -> torch.Tensor:
+    return x
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor, all_sum: Callable = _identity) -> torch.Tensor:
+    """Mean of ``x`` over the masked samples; with ``all_sum`` (a sum over processes) this process's
+    share of the mean over all processes' samples."""
+    return (x * mask).sum() / all_sum(mask.sum()).clamp(min=1.0)
 
 
 def ppo_loss(
@@ -35,20 +42,24 @@ def ppo_loss(
     value_coef: float,
     entropy_coef: float,
     normalize_advantages: bool,
+    all_sum: Callable = _identity,
 ) -> LossParts:
-    """All tensors (T, B, N); ``mask`` (float) selects the agents that were active when acting."""
+    """All tensors (T, B, N); ``mask`` (float) selects the agents that were active when acting.
+    ``all_sum`` sums a tensor over the processes of a distributed run: every mean is then over the
+    union of their minibatches (and each process's parts add up to it)."""
+    mean_of = lambda x: masked_mean(x, mask, all_sum)  # noqa: E731
     if normalize_advantages:
-        mean = masked_mean(advantages, mask)
-        std = masked_mean((advantages - mean) ** 2, mask).sqrt()
+        mean = all_sum(masked_mean(advantages, mask, all_sum))
+        std = all_sum(masked_mean((advantages - mean) ** 2, mask, all_sum)).sqrt()
         advantages = (advantages - mean) / (std + 1e-8)
     log_ratio = log_prob - old_log_prob
     ratio = log_ratio.exp()
-    policy = masked_mean(-torch.minimum(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages), mask)
+    policy = mean_of(-torch.minimum(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages))
     clipped_value = old_value + (value - old_value).clamp(-value_clip, value_clip)
-    value_loss = 0.5 * masked_mean(torch.maximum((value - returns) ** 2, (clipped_value - returns) ** 2), mask)
-    ent = masked_mean(entropy, mask)
+    value_loss = 0.5 * mean_of(torch.maximum((value - returns) ** 2, (clipped_value - returns) ** 2))
+    ent = mean_of(entropy)
     with torch.no_grad():
-        approx_kl = masked_mean((ratio - 1) - log_ratio, mask)
-        clip_frac = masked_mean(((ratio - 1).abs() > clip).float(), mask)
+        approx_kl = mean_of((ratio - 1) - log_ratio)
+        clip_frac = mean_of(((ratio - 1).abs() > clip).float())
     total = policy + value_coef * value_loss - entropy_coef * ent
     return LossParts(total, policy, value_loss, ent, approx_kl, clip_frac)

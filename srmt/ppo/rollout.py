@@ -7,7 +7,8 @@ from typing import NamedTuple
 import torch
 
 from ..envs.grid import GridEnv
-from ..models.policy import ActorCritic
+from ..eval.sampling import gumbel_noise
+from ..models.policy import NUM_ACTIONS, ActorCritic
 
 
 class Rollout(NamedTuple):
@@ -26,7 +27,8 @@ class Rollout(NamedTuple):
 class EpisodeStats:
     """Running sums of finished episodes' metrics, read and cleared by the logger."""
 
-    def __init__(self) -> None:
+    def __init__(self, device: torch.device | str = "cpu") -> None:
+        self.device = device
         self.clear()
 
     def clear(self) -> None:
@@ -42,16 +44,32 @@ class EpisodeStats:
     def means(self) -> dict[str, float]:
         return {k: v / self.count for k, v in self.sums.items()} if self.count else {}
 
+    def global_means(self, all_sum) -> tuple[dict[str, float], int]:
+        """Means and count over the episodes of every process (``all_sum`` sums over processes)."""
+        keys = ("CSR", "ISR", "ep_length", "reward")
+        values = [float(self.count)] + [self.sums.get(k, 0.0) for k in keys]
+        totals = all_sum(torch.tensor(values, dtype=torch.float64, device=self.device)).cpu()
+        count = int(totals[0])
+        return ({k: float(v) / count for k, v in zip(keys, totals[1:])} if count else {}), count
+
 
 class RolloutWorker:
-    def __init__(self, env: GridEnv, policy: ActorCritic, gamma: float, seed: int, generator: torch.Generator):
-        self.env, self.policy, self.gamma, self.generator = env, policy, gamma, generator
+    """Steps the environments with the policy. Actions are sampled from a counter-based stream per
+    environment (its global index, the run's seed and the step count), not from one shared generator,
+    so that an environment's actions do not depend on how the environments are split between the
+    processes of a distributed run."""
+
+    def __init__(self, env: GridEnv, policy: ActorCritic, gamma: float, seed: int, sample_seed: int, step: int = 0):
+        self.env, self.policy, self.gamma = env, policy, gamma
+        global_ids = torch.arange(env.B, device=env.device) + env.env_offset
+        self.stream = (sample_seed * 1_000_003 + global_ids * 7919) % 2**31  # (B,) one stream per environment
+        self.step = step
         self.obs, info = env.reset(seed=seed)
         self.state = policy.initial_state(env.B, env.N, env.device)
         self.reset = env.exists.clone()
         self.active = info["active"].clone()
         self.returns = torch.zeros(env.B, device=env.device)
-        self.stats = EpisodeStats()
+        self.stats = EpisodeStats(env.device)
 
     @torch.inference_mode()
     def collect(self, T: int) -> Rollout:
@@ -59,7 +77,9 @@ class RolloutWorker:
         state0 = self.state.clone()
         obs, actions, log_prob, value, reward, ends, resets, actives = ([] for _ in range(8))
         for _ in range(T):
-            out = policy.act(self.obs, self.state, self.reset, self.active, generator=self.generator)
+            noise = gumbel_noise(self.stream, self.step, env.N, NUM_ACTIONS)
+            out = policy.act(self.obs, self.state, self.reset, self.active, gumbel=noise)
+            self.step += 1
             next_obs, r, terminated, truncated, info = env.step(out.action)
             done = info["done"]
             was_active = self.active

@@ -5,6 +5,7 @@ Read top to bottom, ``Trainer.run`` is the whole algorithm; everything else is b
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -13,7 +14,8 @@ from pathlib import Path
 
 import torch
 
-from ..checkpoint import CheckpointError, list_checkpoints, save_checkpoint
+from .. import distributed
+from ..checkpoint import CheckpointError, list_checkpoints, load_newest_good, save_checkpoint
 from ..config import TrainConfig
 from ..envs.tasks import TRAIN_LENGTHS, make_train_env
 from ..eval.runner import evaluate
@@ -21,7 +23,7 @@ from ..eval.suites import Case
 from ..models.policy import ActorCritic
 from ..runfolder import Interrupted, prepare_run_folder, stop_signals
 from ..runlog import RunLog
-from ..threads import adapt_threads, set_threads
+from ..threads import adapt_threads, set_threads, threads_per_job
 from .gae import gae
 from .loss import ppo_loss
 from .rollout import Rollout, RolloutWorker
@@ -31,14 +33,15 @@ class TrainingError(RuntimeError):
     pass
 
 
-def resolve_device(name: str) -> torch.device:
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
+    """cpu, cuda or auto; plain ``cuda`` is GPU ``local_rank`` (each process of a machine its own)."""
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        name = "cuda" if torch.cuda.is_available() else "cpu"
     if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
         raise ValueError(f"device: unknown value {name!r}; valid: cpu, cuda, auto")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: cuda was asked for but torch sees no CUDA device")
-    return torch.device(name)
+    return torch.device(f"cuda:{local_rank}" if name == "cuda" and local_rank else name)
 
 
 def policy_from_checkpoint(data: dict, device: torch.device | str = "cpu") -> tuple[ActorCritic, TrainConfig]:
@@ -57,10 +60,19 @@ class Trainer:
         self, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
     ):
         cfg.validate()
+        self.ctx = ctx = distributed.from_environment()
+        if cfg.num_envs % ctx.world:
+            raise ValueError(f"num_envs: {cfg.num_envs} environments do not split evenly over {ctx.world} processes")
         self.out = Path(out)
         self.ckpt_dir = self.out / "checkpoints"
-        self.progress = progress
-        data = prepare_run_folder(self.out, resume=resume, force=force)
+        self.progress = progress and ctx.main
+        self.device = resolve_device(cfg.device, ctx.local_rank)
+        distributed.init(ctx, self.device)
+        # Rank 0 checks, clears or reads the run folder; the others read its checkpoint after it.
+        data = prepare_run_folder(self.out, resume=resume, force=force) if ctx.main else None
+        distributed.barrier(ctx)
+        if resume and not ctx.main:
+            data = load_newest_good(self.ckpt_dir)
         if data is not None:
             saved = TrainConfig.from_dict(json.loads(data["config"]))
             for name in ("task", "model"):
@@ -70,10 +82,11 @@ class Trainer:
         self.cfg = cfg
         if cfg.model.obs_radius != 2:
             raise ValueError(f"obs_radius: the {cfg.task} task observes a 5x5 window (2), got {cfg.model.obs_radius}")
-        set_threads(cfg.threads)
-        self.device = resolve_device(cfg.device)
+        # Processes of one machine share its cores: a fixed split, unless the user chose a count.
+        set_threads(cfg.threads or (threads_per_job(ctx.local_world) if ctx.active else 0))
         torch.manual_seed(cfg.seed)
-        self.env = make_train_env(cfg, self.device)
+        self.env = make_train_env(cfg, self.device, ctx.rank, ctx.world)
+        self.all_sum = functools.partial(distributed.all_sum, ctx=ctx)
         self.policy = ActorCritic(cfg.model).to(self.device)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
         self.lr = cfg.lr
@@ -86,14 +99,16 @@ class Trainer:
             self._restore(data)
         # A resumed run starts fresh episodes, from a seed of its own so they differ from the first.
         env_seed = cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update
-        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, self.sampler)
-        self.steps_per_update = cfg.rollout * int(self.env.exists.sum())
+        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, self.update * cfg.rollout)
+        agents = self.all_sum(self.env.exists.sum().float())
+        self.steps_per_update = cfg.rollout * int(agents)  # over all processes
         self.total_updates = max(1, math.ceil(cfg.total_steps / self.steps_per_update))
-        self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "config.json").write_text(cfg.to_json())
         self.log = RunLog(self.out)
-        if data is not None:
-            self.log.truncate(self.update)  # drop what was logged after the checkpoint
+        if ctx.main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.json").write_text(cfg.to_json())
+            if data is not None:
+                self.log.truncate(self.update)  # drop what was logged after the checkpoint
 
     # ---------------------------------------------------------------------------------------------
 
@@ -110,17 +125,22 @@ class Trainer:
                 losses = self.update_once()
                 last = self.update == self.total_updates
                 evaluated = bool(cfg.eval_every) and (self.update % cfg.eval_every == 0 or last)
-                if evaluated:
+                if evaluated and self.ctx.main:
                     losses.update(self._evaluate())
-                solved = bool(cfg.stop_when_solved) and self.solved_streak >= cfg.stop_when_solved
-                if self.update % cfg.log_every == 0 or last or evaluated or solved or stop.signum:
+                # Every process stops at the same update: the flags are combined over all of them.
+                solved_now = bool(cfg.stop_when_solved) and self.solved_streak >= cfg.stop_when_solved
+                flags = distributed.all_max(torch.tensor([stop.signum, int(solved_now)], device=self.device), self.ctx)
+                signum, solved = int(flags[0]), bool(flags[1])
+                if self.update % cfg.log_every == 0 or last or evaluated or solved or signum:
                     sps = (self.agent_steps - steps_at_start) / (time.perf_counter() - start)
                     last_log = self._log(losses, sps)
-                if self.update % cfg.checkpoint_every == 0 or last or solved or stop.signum:
+                path = None
+                if self.update % cfg.checkpoint_every == 0 or last or solved or signum:
                     path = self.save()
-                if stop.signum:
+                if signum:
                     self.close()
-                    raise Interrupted(stop.signum, path, self.out)
+                    launcher = f"torchrun --nproc-per-node {self.ctx.local_world}" if self.ctx.active else ""
+                    raise Interrupted(signum, path, self.out, launcher)
                 if solved:
                     last_log["stopped_early"] = True
                     if self.progress:
@@ -150,13 +170,17 @@ class Trainer:
 
     def _optimise(self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor) -> dict[str, float]:
         cfg = self.cfg
-        B = self.env.B
+        B, first = self.env.B, self.env.env_offset
         mask = r.active.float()
+        params = list(self.policy.parameters())
         sums: dict[str, float] = {}
         n = 0
         for _ in range(cfg.epochs):
-            order = torch.randperm(B, generator=self.sampler, device=self.device)
-            for ids in order.chunk(cfg.minibatches):
+            # Minibatches over the global environment indices (the same on every process); each
+            # process takes its own environments of each.
+            order = torch.randperm(cfg.num_envs, generator=self.sampler, device=self.device)
+            for chunk in order.chunk(cfg.minibatches):
+                ids = chunk[(chunk >= first) & (chunk < first + B)] - first
                 # Whole environments: every agent and every step, the core unrolled from the stored state.
                 logp, ent, value = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids],
                                                         r.reset[:, ids], r.active[:, ids])  # fmt: skip
@@ -164,11 +188,14 @@ class Trainer:
                     logp, ent, value, r.log_prob[:, ids], r.value[:, ids], adv[:, ids], ret[:, ids], mask[:, ids],
                     clip=cfg.clip, value_clip=cfg.value_clip, value_coef=cfg.value_coef,
                     entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages,
+                    all_sum=self.all_sum,
                 )  # fmt: skip
+                parts = type(parts)(*[self.all_sum(v) if k else v for k, v in enumerate(parts)])  # whole-batch values
                 if not torch.isfinite(parts.total):
                     raise TrainingError(self._nonfinite("the loss"))
                 self.optimizer.zero_grad(set_to_none=True)
                 parts.total.backward()
+                distributed.all_sum_grads(params, self.ctx)
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                 self.optimizer.step()
                 if not all(torch.isfinite(p).all() for p in self.policy.parameters()):
@@ -183,12 +210,14 @@ class Trainer:
     def _kl_after_update(self, r: Rollout, max_envs: int = 64) -> float:
         """KL(rollout policy || updated policy) on up to ``max_envs`` whole environments. Measured after
         the optimiser steps: during a single epoch's first minibatch the two policies are the same."""
-        ids = torch.arange(min(max_envs, self.env.B), device=self.device)
+        first = self.env.env_offset
+        ids = torch.arange(max(0, min(max_envs - first, self.env.B)), device=self.device)  # global index < max_envs
         logp, _, _ = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids], r.reset[:, ids],
                                           r.active[:, ids])  # fmt: skip
         log_ratio = logp - r.log_prob[:, ids]
         mask = r.active[:, ids].float()
-        return float((((log_ratio.exp() - 1) - log_ratio) * mask).sum() / mask.sum().clamp(min=1.0))
+        kl = self.all_sum((((log_ratio.exp() - 1) - log_ratio) * mask).sum())
+        return float(kl / self.all_sum(mask.sum()).clamp(min=1.0))
 
     def _adapt_lr(self, kl: float) -> None:
         cfg = self.cfg
@@ -228,15 +257,15 @@ class Trainer:
     # Logging
 
     def _log(self, losses: dict[str, float], sps: float) -> dict[str, float]:
-        episodes = self.worker.stats.means()
-        n_episodes = self.worker.stats.count
+        episodes, n_episodes = self.worker.stats.global_means(self.all_sum)
         self.worker.stats.clear()
         record = {"update": self.update, "agent_steps": self.agent_steps, "charts/sps": sps, "charts/lr": self.lr}
         record.update({f"charts/{k}": v for k, v in episodes.items()})
         record["charts/episodes"] = n_episodes
         record.update({f"charts/{k}": v for k, v in losses.items() if k.startswith("eval_")})
         record.update({f"losses/{k}": v for k, v in losses.items() if k != "total" and not k.startswith("eval_")})
-        self.log.write(record)
+        if self.ctx.main:
+            self.log.write(record)
         if self.progress:
             done = self.update / self.total_updates
             bar = "#" * int(24 * done) + "-" * (24 - int(24 * done))
@@ -253,11 +282,16 @@ class Trainer:
 
     def close(self) -> None:
         self.log.close()
+        distributed.shutdown(self.ctx)
 
     # ---------------------------------------------------------------------------------------------
     # Checkpoints
 
-    def save(self) -> Path:
+    def save(self) -> Path | None:
+        """Rank 0 writes the checkpoint; every process first checks that the weights agree."""
+        distributed.check_in_sync(list(self.policy.parameters()), self.ctx)
+        if not self.ctx.main:
+            return None
         return save_checkpoint(self.ckpt_dir, self.update, self._payload(), self.cfg.keep_checkpoints)
 
     def _payload(self) -> dict:
