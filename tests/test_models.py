@@ -183,3 +183,14 @@ def test_unknown_core_and_options():
         make_core(ModelConfig(memory_grad="sometimes"))
     with pytest.raises(ValueError, match="heads"):
         make_core(replace(ModelConfig(), heads=5))
+
+
+@pytest.mark.parametrize("name", ALL_CORES)
+def test_evaluate_on_no_environments(name):
+    # A process of a distributed run may hold none of a minibatch's environments.
+    policy = ActorCritic(ModelConfig(core=name))
+    none = torch.zeros(T, 0, N, dtype=torch.bool)
+    logp, ent, value = policy.evaluate(torch.zeros(T, 0, N, 3, 5, 5), torch.zeros(T, 0, N, dtype=torch.long),
+                                       policy.initial_state(0, N), none, ~none)  # fmt: skip
+    (logp.sum() + ent.sum() + value.sum()).backward()
+    assert logp.shape == ent.shape == value.shape == (T, 0, N)

@@ -60,7 +60,7 @@ class Attention(nn.Module):
         M, Lq, D = x.shape
         h = self.heads
         q = self.q(x).reshape(M, Lq, h, D // h).transpose(1, 2)  # (M, h, Lq, d)
-        k, v = kv.reshape(M, -1, 2, h, D // h).permute(2, 0, 3, 1, 4)  # 2 x (M, h, Lk, d)
+        k, v = kv.reshape(M, kv.shape[-2], 2, h, D // h).permute(2, 0, 3, 1, 4)  # 2 x (M, h, Lk, d)
         y = attend(q, k, v, mask, self.dropout if self.training else 0.0)
         return self.out(y.transpose(1, 2).reshape(M, Lq, D))
 

@@ -66,7 +66,7 @@ class GRUCore(Core):
 
     def step(self, x, state, active):
         B, N, _ = x.shape
-        h = self.cell(x.reshape(B * N, -1), state.reshape(B * N, -1)).reshape(B, N, -1)
+        h = self.cell(x.reshape(B * N, x.shape[-1]), state.reshape(B * N, self.state_dim)).reshape(B, N, self.state_dim)
         return h, h
 
 
@@ -196,7 +196,7 @@ class MemoryTransformerCore(Core):
         by_count = torch.zeros(B, N, H + T + 1, dtype=torch.long, device=device).scatter_(2, slot, positions)
         before = H + torch.cat([torch.zeros_like(active[:1], dtype=torch.long), active.long().cumsum(0)])  # (T+1, B, N)
         wanted = before[..., None] - H + torch.arange(H, device=device)  # (T+1, B, N, H): count of each slot
-        where = by_count.gather(2, wanted.permute(1, 2, 0, 3).reshape(B, N, -1))  # (B, N, (T+1)*H)
+        where = by_count.gather(2, wanted.permute(1, 2, 0, 3).reshape(B, N, (T + 1) * H))  # (B, N, (T+1)*H)
         steps = torch.arange(T, device=device).view(T, 1, 1)
         last_reset = torch.where(reset, steps, -1).cummax(0).values  # (T, B, N), -1: none yet
         last_reset = torch.cat([last_reset, last_reset[-1:]])  # (T+1, B, N)

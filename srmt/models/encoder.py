@@ -67,4 +67,4 @@ class SpatialEncoder(nn.Module):
                 x = block.dense(x, self.taps)
         else:
             x = self.blocks(self.stem(x)).flatten(1)  # (M, filters*S*S)
-        return torch.relu(self.proj(torch.relu(x))).reshape(*lead, -1)
+        return torch.relu(self.proj(torch.relu(x))).reshape(*lead, self.proj.out_features)

@@ -7,7 +7,6 @@ from typing import NamedTuple
 
 import torch
 from torch import nn
-from torch.distributions import Categorical
 
 from .config import ModelConfig
 from .cores import make_core
@@ -83,8 +82,9 @@ class ActorCritic(nn.Module):
         unrolled from ``state``. Returns log_prob, entropy, value, each (T, B, N)."""
         x = self.encoder(obs)  # (T, B, N, D)
         y, _ = self.core.unroll(x, state, reset, active)
-        dist = Categorical(logits=self.actor(y))
-        return dist.log_prob(actions), dist.entropy(), self.critic(y).squeeze(-1)
+        log_probs = torch.log_softmax(self.actor(y), -1)  # (T, B, N, 5)
+        entropy = -(log_probs.exp() * log_probs).sum(-1)
+        return log_probs.gather(-1, actions[..., None]).squeeze(-1), entropy, self.critic(y).squeeze(-1)
 
 
 def parameter_count(module: nn.Module) -> int:
