@@ -22,19 +22,23 @@ class EnvBenchConfig:
     on_target: str
     obs_radius: int
     batch: int  # our side's number of environments
+    size: int = 32  # random maps: side length
+    agents: int = 64  # random maps: agents
 
 
 ENV_BENCHES = (
     EnvBenchConfig("bottleneck-L20 (2 agents, r=2, block_both, finish)", "block_both", "finish", 2, 1024),
     EnvBenchConfig("random-32x32-d0.3 (64 agents, r=5, soft, restart)", "soft", "restart", 5, 64),
+    EnvBenchConfig("random-64x64-d0.3 (128 agents, r=7, soft, restart)", "soft", "restart", 7, 32, 64, 128),
+    EnvBenchConfig("random-64x64-d0.3 (128 agents, r=7, priority, restart)", "priority", "restart", 7, 32, 64, 128),
 )
 
 
 def _layout(cfg: EnvBenchConfig, seed: int, steps: int):
     if cfg.on_target == "finish":
         return bottleneck_layout(20, seed, max_episode_steps=steps)
-    obstacles = random_obstacles(32, 32, 0.3, seed)
-    starts, goals = random_starts_goals(obstacles, 64, seed)
+    obstacles = random_obstacles(cfg.size, cfg.size, 0.3, seed)
+    starts, goals = random_starts_goals(obstacles, cfg.agents, seed)
     return make_layout(obstacles, starts, lifelong_goal_sequences(obstacles, goals, seed, steps + 1), steps)
 
 
@@ -42,7 +46,7 @@ def _pogema_config(cfg: EnvBenchConfig, layout, seed: int):
     from pogema import GridConfig
 
     goals = layout.goals[:, 0].tolist() if cfg.on_target != "restart" else None
-    kwargs = dict(agents_xy=layout.starts.tolist(), targets_xy=goals) if goals else dict(num_agents=64)
+    kwargs = dict(agents_xy=layout.starts.tolist(), targets_xy=goals) if goals else dict(num_agents=cfg.agents)
     return GridConfig(
         map=layout.obstacles.astype(int).tolist(),
         obs_radius=cfg.obs_radius,
@@ -93,6 +97,23 @@ def bench_pogema(cfg: EnvBenchConfig, seconds: float, steps: int = 128) -> float
     return n * n_agents / (time.perf_counter() - start)
 
 
+def resident_mb() -> float | None:
+    """This process's resident memory now, in MB (None where /proc is missing)."""
+    import os
+
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except OSError:
+        return None
+
+
+def peak_resident_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KB
+
+
 def _header(bench: str, device: str, load: int, **extra) -> dict:
     """What every ``--json`` result starts with: the conditions of the measurement."""
     import os
@@ -118,7 +139,7 @@ def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = Fal
             ref_s = "pogema not installed" if ref is None else f"pogema {ref:>12,.0f}   ratio {ours / ref:6.1f}x"
             print(f"{cfg.name:<55} srmt(B={cfg.batch}) {ours:>12,.0f}   {ref_s}", flush=True)
     if as_json:
-        print(json.dumps({**_header("env", device, load), "results": results}))
+        print(json.dumps({**_header("env", device, load, peak_rss_mb=round(peak_resident_mb())), "results": results}))
     return results
 
 
@@ -199,10 +220,18 @@ def run_train_bench(
         cfg = replace(base, device=device, eval_every=0, model=replace(base.model, core=core))
         with tempfile.TemporaryDirectory() as tmp:
             trainer = Trainer(cfg, tmp, progress=False)
-            rate = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=2)
-        results.append({"core": core, "train_agent_steps_per_s": round(rate)})
+            for _ in range(2):
+                trainer.update_once()
+            before = resident_mb()
+            rate = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=0)
+            after = resident_mb()
+        growth = None if before is None else round(after - before, 1)
+        results.append({"core": core, "train_agent_steps_per_s": round(rate), "rss_growth_mb": growth,
+                        "peak_rss_mb": round(peak_resident_mb())})  # fmt: skip
         if not as_json:
-            print(f"{core:<10} training (rollout + update) {rate:>10,.0f} agent-steps/s", flush=True)
+            grew = "" if growth is None else f", {growth:+.1f} MB while measuring"
+            print(f"{core:<10} training (rollout + update) {rate:>10,.0f} agent-steps/s   resident memory: peak "
+                  f"{peak_resident_mb():,.0f} MB{grew}", flush=True)  # fmt: skip
     if as_json:
         print(json.dumps({**_header("train", device, load, preset=preset_name), "results": results}))
     return results

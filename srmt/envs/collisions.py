@@ -57,15 +57,28 @@ def block_both(m: Moves):
 
 def priority(m: Moves):
     """Agents move one after another in index order; a move into an obstacle or a cell held at that
-    moment fails. Sequential over agents, vectorised over the batch."""
-    occ = m.occ.clone()
+    moment fails.
+
+    Agent i's move depends only on lower-index agents: it fails if a lower-index agent entered its
+    target first, or if the target's occupant is still there (it has a higher index, stays, or
+    failed). That dependence is acyclic, so iterating the rule from "nobody moved" reaches the
+    sequential outcome (agent i is right after at most i + 1 rounds) and stops at its unique fixed
+    point, usually after a few rounds: vectorised over agents and the batch, no loop over agents.
+    """
+    n = m.pos.shape[1]
+    index = torch.arange(n, device=m.pos.device).expand_as(m.pos)
+    occ = m.occ.gather(1, m.target).long()  # (B, N): occupant of the target before the step, -1 if none
+    has_occ = occ >= 0
+    occ0 = occ.clamp(min=0)
+    can = m.movers & ~m.target_is_obstacle
     moved = torch.zeros_like(m.movers)
-    for i in range(m.pos.shape[1]):
-        t = m.target[:, i : i + 1]
-        ok = m.movers[:, i : i + 1] & ~m.target_is_obstacle[:, i : i + 1] & (occ.gather(1, t) < 0)
-        occ.scatter_(1, torch.where(ok, m.pos[:, i : i + 1], m.sink), -1)
-        occ.scatter_(1, torch.where(ok, t, m.sink), i)
-        moved[:, i : i + 1] = ok
+    for _ in range(n + 1):
+        first_in = n - m.per_cell_max(moved, n - index)  # lowest index that entered each target; n if none
+        vacated = has_occ & (occ < index) & moved.gather(1, occ0)
+        new = can & (first_in >= index) & (~has_occ | vacated)
+        if torch.equal(new, moved):
+            break
+        moved = new
     return moved, torch.zeros_like(moved)
 
 
