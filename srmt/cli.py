@@ -153,7 +153,8 @@ def _eval(args: argparse.Namespace) -> int:
                 )
                 results = distributed.map_sharded(run, cases, ctx)
         for case, metrics in zip(cases, results):
-            records.append(make_record(metrics, case.length, case.seed, algorithm=name, suite=suite,
+            records.append(make_record(metrics, case.length, case.seed, agents=case.agents, task=case.task,
+                                       algorithm=name, suite=suite,
                                        greedy=args.greedy, backend=args.backend, **meta))  # fmt: skip
         took = time.perf_counter() - start
         csr = sum(r["CSR"] for r in results) / len(results)

@@ -20,7 +20,8 @@ from .models.config import ModelConfig
 @dataclass(frozen=True)
 class TrainConfig:
     task: str = "bottleneck"
-    """bottleneck (the 16 training maps) | corridor (one agent, a 5-cell corridor: the smoke test)"""
+    """bottleneck (the 16 training maps) | crowd (those corridors with 2, 4, 6 and 8 agents, see
+    srmt/envs/crowd.py) | corridor (one agent, a 5-cell corridor: the smoke test)"""
     reward: str = "sparse"
     """sparse | directional | directional_negative | moving_negative | dense"""
     instances: str = "fresh"
@@ -91,7 +92,7 @@ class TrainConfig:
             raise ValueError(f"minibatches: {self.minibatches} is more than num_envs {self.num_envs}")
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
-        choices = {"task": ("bottleneck", "corridor"), "instances": ("fresh", "fixed"),
+        choices = {"task": ("bottleneck", "crowd", "corridor"), "instances": ("fresh", "fixed"),
                    "lr_schedule": ("kl_adaptive", "constant", "linear"), "reward": REWARD_NAMES}  # fmt: skip
         for name, valid in choices.items():
             if getattr(self, name) not in valid:
@@ -142,6 +143,10 @@ PRESETS: dict[str, TrainConfig] = {}
 for _r in REWARD_NAMES:
     PRESETS[f"bottleneck-{_r}"] = _fast(_r)
     PRESETS[f"bottleneck-{_r}-paper"] = _paper(_r)
+for _r in ("sparse", "directional", "moving_negative"):
+    # Crowds: the same recipe on the mixed 2/4/6/8-agent corridors; their periodic evaluation plays
+    # 16 lengths x 4 crowd sizes x 2 seeds.
+    PRESETS[f"crowd-{_r}"] = replace(_fast(_r), task="crowd", eval_seeds=2)
 PRESETS["smoke"] = TrainConfig(
     task="corridor",
     reward="sparse",

@@ -21,11 +21,12 @@ from pathlib import Path
 
 from .config import TrainConfig, preset
 
-REGIMES = ("ours", "paper", "smoke")
+REGIMES = ("ours", "paper", "crowd", "smoke")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours (SPEC 7): one fixed "
     "instance per environment; for the transformer cores a causal mask, detached memory, no memory reset in training",
+    "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
@@ -63,17 +64,19 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
                        model=replace(base.model, core=spec.core))  # fmt: skip
     if spec.regime not in REGIMES:
         raise ValueError(f"regimes: unknown name {spec.regime!r}; valid: {', '.join(REGIMES)}")
-    base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime == "paper" else ""))
+    if spec.regime == "crowd":
+        base = preset(f"crowd-{spec.reward}")
+    else:
+        base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime == "paper" else ""))
     model = replace(base.model, core=spec.core)
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
     if spec.regime == "paper":
         cfg = replace(cfg, instances="fixed")
         if spec.core in TRANSFORMER_CORES:
             cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
-    per_update = cfg.num_envs * 2 * cfg.rollout
-    return replace(
-        cfg, eval_every=max(1, round(EVAL_EVERY_AGENT_STEPS / per_update)), stop_when_solved=STOP_WHEN_SOLVED
-    )
+    per_env = 5 if spec.regime == "crowd" else 2  # agents per environment (crowds: 2, 4, 6, 8 in turn)
+    every = max(1, round(EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * per_env * cfg.rollout)))
+    return replace(cfg, eval_every=every, stop_when_solved=STOP_WHEN_SOLVED)
 
 
 def grid(cores, rewards, seeds, regimes) -> list[RunSpec]:
@@ -108,7 +111,9 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         _write_json(wall_file, {"train_s": wall + time.perf_counter() - start})
     train_s = wall + time.perf_counter() - start
     # The smoke regime only tests the runner: two short corridors instead of the 580 test episodes.
-    suite, lengths = ("bottleneck-test", None) if spec.regime != "smoke" else ("custom", [3, 5])
+    suite, lengths = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None)}.get(
+        spec.regime, ("bottleneck-test", None)
+    )
     best = folder / "best.pt" if (folder / "best.pt").exists() else folder
     data = load_checkpoint(best)
     policy, _ = policy_from_checkpoint(data)
@@ -121,6 +126,8 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
             m,
             c.length,
             c.seed,
+            agents=c.agents,
+            task=c.task,
             algorithm=spec.algorithm,
             suite=suite,
             greedy=False,

@@ -15,8 +15,8 @@ from srmt.envs.tasks import (
     MAP_SETS,
     TEST_LENGTHS,
     TRAIN_LENGTHS,
-    bottleneck_eval_env,
     bottleneck_train_env,
+    eval_env,
     map_set,
 )
 from srmt.scripted import path_following_actions
@@ -232,7 +232,7 @@ def test_unknown_reward_lists_valid_names():
 
 
 def test_path_following_deadlocks_in_the_corridor():
-    env = bottleneck_eval_env([(L, s, 2 * L + 100) for L in (3, 12, 30) for s in range(3)])
+    env = eval_env([(L, s, 2 * L + 100) for L in (3, 12, 30) for s in range(3)])
     env.reset()
     for _ in range(200):
         _, _, _, _, info = env.step(path_following_actions(env))

@@ -6,7 +6,8 @@ mode, so numbers compare one to one with POGEMA results:
 - ``finish``: ``CSR`` (all agents arrived), ``ISR`` (fraction arrived), ``ep_length`` (POGEMA's: the
   mean over agents of the arrival step, the episode length for an agent that never arrived), and,
   not reported by POGEMA here, ``SoC`` (sum of those steps: the true sum of costs), ``makespan``
-  (their maximum) and ``SoC_ref`` (N x episode steps, what the SRMT reference code reports as SoC).
+  (their maximum), ``SoC_ref`` (N x episode steps, what the SRMT reference code reports as SoC) and
+  ``throughput`` (agents arrived per episode step).
 - ``nothing``: ``CSR``/``ISR`` of agents on their goals at the end, ``ep_length`` (episode steps),
   ``SoC`` and ``makespan`` counting for each agent the step its final stay on the goal began.
 - ``restart``: ``avg_throughput`` = goals reached / ``max_episode_steps``.
@@ -42,4 +43,5 @@ def episode_metrics(env, done: torch.Tensor) -> dict[str, torch.Tensor]:
     out["makespan"] = cost.max(1).values.float()
     out["ep_length"] = out["SoC"] / n if env.on_target == "finish" else t.float()
     out["SoC_ref"] = n * t.float()
+    out["throughput"] = reached.sum(1).float() / t.float().clamp(min=1.0)
     return out

@@ -3,6 +3,8 @@
 - ``bottleneck-train``: 16 maps, L in {3, 4, 5, 6, 7, 8, 12, 16, 17, 18, 20, 21, 22, 23, 24, 27},
   episode limit 512.
 - ``bottleneck-test``: 58 maps, L = 3..50 and 100, 200, ..., 1000; limit 2L + 100; seeds 0..9.
+- ``crowd-test``: crowded bottlenecks (``crowd.py``), N in {2, 4, 6, 8, 12, 16} x L in {5, 10, 20, 50} x
+  seeds 0..9, limit 2L + 100 + 10 (N - 2); ``crowd-train``: the 16 training lengths x N in {2, 4, 6, 8}.
 
 Training environments draw a fresh instance (start/goal seed) at every episode by default; the
 reference fixed one instance per map per environment at construction (``instances="fixed"``).
@@ -12,11 +14,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
+from .crowd import CROWD_TEST_AGENTS, CROWD_TEST_LENGTHS, CROWD_TRAIN_AGENTS, crowd_episode_steps, crowd_layout
 from .grid import GridEnv
+from .layout import Layout
 from .maps import bottleneck_layout
 
 TRAIN_LENGTHS = (3, 4, 5, 6, 7, 8, 12, 16, 17, 18, 20, 21, 22, 23, 24, 27)
@@ -29,16 +34,40 @@ def test_episode_steps(length: int) -> int:
     return 2 * length + 100
 
 
+class Case(NamedTuple):
+    """One evaluation episode: a map and instance of a task, and its episode limit."""
+
+    length: int
+    seed: int
+    max_steps: int
+    agents: int = 2
+    task: str = "bottleneck"  # bottleneck | crowd
+
+
+def case_layout(case: Case) -> Layout:
+    if case.task == "crowd":
+        return crowd_layout(case.length, case.agents, case.seed, case.max_steps)
+    return bottleneck_layout(case.length, case.seed, case.max_steps)
+
+
 @dataclass(frozen=True)
 class MapSet:
     name: str
     lengths: tuple[int, ...]
     seeds: tuple[int, ...] = TEST_SEEDS
     episode_limit: int | None = None
-    """a fixed episode limit, or None for the test protocol's 2L + 100"""
+    """a fixed episode limit, or None for the test protocol's (2L + 100, or its crowd form)"""
+    agents: tuple[int, ...] = (2,)
+    task: str = "bottleneck"
 
-    def episode_steps(self, length: int) -> int:
-        return self.episode_limit or test_episode_steps(length)
+    def episode_steps(self, length: int, agents: int = 2) -> int:
+        if self.episode_limit:
+            return self.episode_limit
+        return crowd_episode_steps(length, agents) if self.task == "crowd" else test_episode_steps(length)
+
+    def cases(self) -> list[Case]:
+        return [Case(L, s, self.episode_steps(L, n), n, self.task) for n in self.agents for L in self.lengths
+                for s in self.seeds]  # fmt: skip
 
 
 QUICK_LENGTHS = (5, 20, 50, 100, 200)
@@ -46,9 +75,24 @@ MAP_SETS = {
     "bottleneck-test": MapSet("bottleneck-test", TEST_LENGTHS),
     "bottleneck-train": MapSet("bottleneck-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS),
     "bottleneck-quick": MapSet("bottleneck-quick", QUICK_LENGTHS),
+    "crowd-test": MapSet("crowd-test", CROWD_TEST_LENGTHS, agents=CROWD_TEST_AGENTS, task="crowd"),
+    "crowd-train": MapSet(
+        "crowd-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS, agents=CROWD_TRAIN_AGENTS, task="crowd"
+    ),
 }
 INSTANCES = ("fresh", "fixed")
 ENGINE_SETTINGS = dict(collision_system="block_both", on_target="finish", obs_radius=2)
+
+
+def train_map_cases(task: str, seeds: int, episode_steps: int) -> list[Case]:
+    """The periodic evaluation of a training run: its task's training maps, test seeds 0..seeds-1
+    (none for the corridor smoke task)."""
+    if task == "bottleneck":
+        return [Case(L, s, episode_steps) for L in TRAIN_LENGTHS for s in range(seeds)]
+    if task == "crowd":
+        return [Case(L, s, episode_steps, n, "crowd") for n in CROWD_TRAIN_AGENTS for L in TRAIN_LENGTHS
+                for s in range(seeds)]  # fmt: skip
+    return []
 
 
 def map_set(name: str) -> MapSet:
@@ -96,23 +140,52 @@ def bottleneck_train_env(
     )
 
 
-def bottleneck_eval_env(
-    cases: Sequence[tuple[int, int, int]],
+def eval_env(
+    cases: Sequence[Case | tuple[int, int, int]],
     *,
     observation: str = "srmt",
     reward: str = "sparse",
     device: str | torch.device = "cpu",
 ) -> GridEnv:
-    """One environment per ``(length, seed, episode limit)`` case, each run once (no auto-reset)."""
-    for L, _, _ in cases:
-        if not isinstance(L, (int, np.integer)) or L < 1:
-            raise ValueError(f"length: the corridor length must be an integer >= 1, got {L!r}")
-    layouts = [bottleneck_layout(int(L), int(s), int(steps)) for L, s, steps in cases]
+    """One environment per case (a ``Case``, or ``(length, seed, episode limit)`` of the Bottleneck),
+    each run once (no auto-reset); fewer agents than the batch's most are padded."""
+    cases = [c if isinstance(c, Case) else Case(*c) for c in cases]
+    for c in cases:
+        if not isinstance(c.length, (int, np.integer)) or c.length < 1:
+            raise ValueError(f"length: the corridor length must be an integer >= 1, got {c.length!r}")
+    layouts = [case_layout(c) for c in cases]
     return GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **ENGINE_SETTINGS)
 
 
+def crowd_train_env(
+    num_envs: int,
+    *,
+    reward: str = "sparse",
+    seed: int = 0,
+    episode_steps: int = TRAIN_EPISODE_STEPS,
+    device: str | torch.device = "cpu",
+    env_offset: int = 0,
+) -> GridEnv:
+    """Crowded training bottlenecks, a fresh instance every episode: environment g has
+    ``CROWD_TRAIN_AGENTS[g % 4]`` agents on the training length ``TRAIN_LENGTHS[(g // 4) % 16]``, so one
+    batch mixes 2, 4, 6 and 8 agents (fewer than 8 are padded with inactive agents)."""
+    if num_envs < 1:
+        raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
+    slots = [(TRAIN_LENGTHS[(g // 4) % len(TRAIN_LENGTHS)], CROWD_TRAIN_AGENTS[g % 4])
+             for g in range(env_offset, env_offset + num_envs)]  # fmt: skip
+    first = np.random.default_rng(seed).integers(0, 2**31, size=env_offset + num_envs)[env_offset:]
+    layouts = [crowd_layout(L, n, int(s), episode_steps) for (L, n), s in zip(slots, first)]
+
+    def fresh(b: int, rng: np.random.Generator):
+        L, n = slots[b]
+        return crowd_layout(L, n, int(rng.integers(0, 2**31)), episode_steps)
+
+    return GridEnv(layouts, layout_fn=fresh, reward=reward, observation="srmt", device=device, env_offset=env_offset,
+                   num_agents=max(CROWD_TRAIN_AGENTS), **ENGINE_SETTINGS)  # fmt: skip
+
+
 CORRIDOR = "a...A"
-TASKS = ("bottleneck", "corridor")
+TASKS = ("bottleneck", "crowd", "corridor")
 
 
 def corridor_train_env(
@@ -141,6 +214,9 @@ def make_train_env(cfg, device: str | torch.device = "cpu", rank: int = 0, world
         return bottleneck_train_env(per_rank, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
                                     episode_steps=cfg.episode_steps, device=device, env_offset=offset,
                                     total_envs=cfg.num_envs)  # fmt: skip
+    if cfg.task == "crowd":
+        return crowd_train_env(per_rank, reward=cfg.reward, seed=cfg.seed, episode_steps=cfg.episode_steps,
+                               device=device, env_offset=offset)  # fmt: skip
     if cfg.task == "corridor":
         return corridor_train_env(per_rank, reward=cfg.reward, episode_steps=cfg.episode_steps, device=device,
                                   env_offset=offset)  # fmt: skip

@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .results import summarize, tables  # noqa: E402
+from .results import axis_of, summarize, tables  # noqa: E402
 
 METRICS = (("CSR", "higher is better"), ("ISR", "higher is better"), ("SoC", "lower is better"))
 
@@ -58,6 +58,7 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
     """Fig. 3: CSR, ISR and SoC against corridor length (log axis), one line and 95% band per method,
     one row per reward."""
     summary = summarize(records)
+    crowd = axis_of(records) == "num_agents"
     rows = tables(summary)
     fig, axes = plt.subplots(len(rows), 3, figsize=(13, 3.4 * len(rows)), squeeze=False)
     for row_axes, (reward, methods) in zip(axes, rows):
@@ -72,11 +73,11 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
                 hi = [by_length[L][metric][2] for L in Ls]
                 (line,) = ax.plot(Ls, mean, marker=".", label=key[0])
                 ax.fill_between(Ls, lo, hi, alpha=0.2, color=line.get_color())
-            ax.set_xscale("log")
+            ax.set_xscale("linear" if crowd else "log")
             if metric != "SoC":
                 ax.set_ylim(-0.03, 1.03)
-            ax.set_xlabel("corridor length")
+            ax.set_xlabel("agents" if crowd else "corridor length")
             ax.set_title(f"{metric} ({note}), reward {reward or '-'}")
         row_axes[0].legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, Path(out), "fig3_generalisation")
+    return _save(fig, Path(out), "crowd_scores_by_agents" if crowd else "fig3_generalisation")

@@ -20,12 +20,12 @@ from .stats import mean_ci, wilcoxon
 SUMMARY_METRICS = ("CSR", "ISR", "SoC")
 
 
-def make_record(metrics: dict, length: int, seed: int, **meta) -> dict:
-    return {
-        "metrics": metrics,
-        "env_grid_search": {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed},
-        **meta,
-    }
+def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task: str = "bottleneck", **meta) -> dict:
+    """A pogema-toolbox record; crowd episodes also name their number of agents (``num_agents``)."""
+    grid = {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed}
+    if task == "crowd":
+        grid = {"map_name": f"crowd-N{agents}-L{length}", "corridor_length": length, "num_agents": agents, "seed": seed}
+    return {"metrics": metrics, "env_grid_search": grid, **meta}
 
 
 def write_results(records: list[dict], path: str | Path, indent: int | None = 1) -> tuple[Path, Path]:
@@ -72,14 +72,21 @@ def _key(r: dict) -> tuple[str, str]:
     return r["algorithm"], str(r.get("reward", ""))
 
 
-def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS) -> dict:
+def axis_of(records: list[dict]) -> str:
+    """What the rows of a table and the x axis of a plot run over: the number of agents for crowd
+    records, the corridor length otherwise."""
+    return "num_agents" if records and all("num_agents" in r["env_grid_search"] for r in records) else "corridor_length"
+
+
+def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS, by: str | None = None) -> dict:
     """For each (algorithm, reward) and corridor length (and ``"all"``), each metric's mean and 95%
     interval over training seeds (each seed's mean over its test episodes first); with a single
     training seed, over the test episodes. A metric that no record of a group holds (POGEMA's own
     metrics have no SoC, say) is None there."""
+    by = by or axis_of(records)
     groups: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
     for r in records:
-        L = r["env_grid_search"]["corridor_length"]
+        L = r["env_grid_search"][by]
         for where in (L, "all"):
             groups[_key(r)][where][r.get("train_seed", 0)].append(r)
     out: dict = {}
@@ -102,13 +109,13 @@ def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS) -> 
 
 
 def paired_test(records: list[dict], a: str, b: str, metric: str = "CSR") -> dict:
-    """Wilcoxon signed-rank test of methods ``a`` vs ``b`` on ``metric``, paired on (length, seed),
-    each pair's values averaged over training seeds."""
+    """Wilcoxon signed-rank test of methods ``a`` vs ``b`` on ``metric``, paired on the test episode
+    (its ``env_grid_search``: map, agents, seed), each pair's values averaged over training seeds."""
     cells: dict = defaultdict(lambda: defaultdict(list))
     for r in records:
         g = r["env_grid_search"]
         if metric in r["metrics"]:
-            cells[r["algorithm"]][(g["corridor_length"], g["seed"])].append(r["metrics"][metric])
+            cells[r["algorithm"]][tuple(sorted(g.items()))].append(r["metrics"][metric])
     for name in (a, b):
         if name not in cells:
             raise ValueError(f"compare: no records of algorithm {name!r}; found {', '.join(sorted(cells))}")
@@ -128,11 +135,12 @@ def tables(summary: dict) -> list[tuple[str, list[tuple[str, str]]]]:
 
 def markdown_report(records: list[dict], compare: tuple[str, str] | None = None, metric: str = "CSR") -> str:
     summary = summarize(records)
+    axis = "N" if axis_of(records) == "num_agents" else "L"
     lines = []
     for reward, methods in tables(summary):
         title = f"reward `{reward}`" if reward else "results"
         lines.append(f"### {title}\n")
-        head = "| L | " + " | ".join(f"{m[0]} CSR | {m[0]} ISR | {m[0]} SoC" for m in methods) + " |"
+        head = f"| {axis} | " + " | ".join(f"{m[0]} CSR | {m[0]} ISR | {m[0]} SoC" for m in methods) + " |"
         lines += [head, "|" + "---|" * (1 + 3 * len(methods))]
         lengths = sorted({L for m in methods for L in summary[m] if L != "all"}) + ["all"]
         for L in lengths:

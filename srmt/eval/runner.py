@@ -9,13 +9,13 @@ import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
-from ..envs.tasks import ENGINE_SETTINGS, bottleneck_eval_env
+from ..envs.tasks import ENGINE_SETTINGS, eval_env
 from ..models.policy import NUM_ACTIONS, ActorCritic
 from ..threads import adapt_threads
 from .sampling import gumbel_noise
 from .suites import Case
 
-METRIC_KEYS = ("CSR", "ISR", "SoC", "makespan", "ep_length", "SoC_ref")
+METRIC_KEYS = ("CSR", "ISR", "SoC", "makespan", "ep_length", "SoC_ref", "throughput")
 
 # act(obs, state, reset, active, step) -> (actions (B, N), new state)
 ActFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int], tuple[torch.Tensor, torch.Tensor]]
@@ -23,7 +23,8 @@ ActFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int], 
 
 def episode_seed(case: Case, torch_seed: int = 0) -> int:
     """The per-episode sampling seed of a test case (the reference fixes one per episode)."""
-    return (torch_seed * 1_000_003 + case.length * 1009 + case.seed) % 2**31
+    crowd = (case.agents * 100_003 + 17) if case.task == "crowd" else 0
+    return (torch_seed * 1_000_003 + case.length * 1009 + case.seed + crowd) % 2**31
 
 
 def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None = None) -> ActFn:
@@ -107,7 +108,7 @@ def evaluate(
     out: list[dict[str, float] | None] = [None] * len(cases)
     for ids in _batches(cases):
         batch = [cases[i] for i in ids]
-        env = bottleneck_eval_env(batch, observation=observation, device=device)
+        env = eval_env(batch, observation=observation, device=device)
         seeds = torch.tensor([episode_seed(c, torch_seed) for c in batch], device=device)
         if policy is not None:
             act = policy_act_fn(policy, greedy, seeds)
@@ -143,7 +144,7 @@ def evaluate_in_pogema(
 
     results = []
     for case in cases:
-        mirror = bottleneck_eval_env([case])
+        mirror = eval_env([case])
         mirror.reset()
         layout = mirror.layouts[0]
         gc = GridConfig(

@@ -1,17 +1,12 @@
-"""Evaluation suites: lists of (corridor length, test seed, episode limit)."""
+"""Evaluation suites: lists of cases (corridor length, test seed, episode limit, agents, task)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
 
-from ..envs.tasks import MAP_SETS, TEST_SEEDS, test_episode_steps
+from ..envs.tasks import MAP_SETS, TEST_SEEDS, Case, test_episode_steps
 
-
-class Case(NamedTuple):
-    length: int
-    seed: int
-    max_steps: int
+__all__ = ["Case", "parse_lengths", "suite_cases"]
 
 
 def parse_lengths(text: str) -> list[int]:
@@ -30,5 +25,4 @@ def suite_cases(name: str, lengths: Sequence[int] | None = None, seeds: Sequence
         return [Case(int(L), int(s), test_episode_steps(int(L))) for L in lengths for s in seeds]
     if name not in MAP_SETS:
         raise ValueError(f"suite: unknown name {name!r}; valid: {', '.join(MAP_SETS)} (or --lengths)")
-    ms = MAP_SETS[name]
-    return [Case(L, s, ms.episode_steps(L)) for L in ms.lengths for s in ms.seeds]
+    return MAP_SETS[name].cases()

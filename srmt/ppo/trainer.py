@@ -17,9 +17,8 @@ import torch
 from .. import distributed
 from ..checkpoint import CheckpointError, list_checkpoints, load_newest_good, save_checkpoint
 from ..config import TrainConfig
-from ..envs.tasks import TRAIN_LENGTHS, make_train_env
+from ..envs.tasks import make_train_env, train_map_cases
 from ..eval.runner import evaluate
-from ..eval.suites import Case
 from ..models.policy import ActorCritic
 from ..runfolder import Interrupted, prepare_run_folder, stop_signals
 from ..runlog import RunLog
@@ -234,9 +233,9 @@ class Trainer:
     def _evaluate(self) -> dict[str, float]:
         """Sampled episodes on the training maps; keeps the best policy so far as ``best.pt``."""
         cfg = self.cfg
-        if cfg.task != "bottleneck":
+        cases = train_map_cases(cfg.task, cfg.eval_seeds, cfg.episode_steps)
+        if not cases:
             return {}
-        cases = [Case(L, s, cfg.episode_steps) for L in TRAIN_LENGTHS for s in range(cfg.eval_seeds)]
         results = evaluate(cases, self.policy, greedy=False, device=self.device)
         self.policy.train()
         csr = sum(r["CSR"] for r in results) / len(results)

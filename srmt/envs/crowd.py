@@ -1,0 +1,75 @@
+"""Crowded bottlenecks: the Bottleneck's corridor with N agents, half starting in each room, every
+goal in the opposite room (issue 11). With two agents a memory-less convention solves the
+Bottleneck; with many per room, conventions run out.
+
+Geometry: 9 cells wide, a top room of R free rows, the corridor (L rows of ``####.####``), a bottom
+room of R free rows; ``R = 2`` (the Bottleneck's rooms) for N <= 8, 3 for N <= 12, 4 for N <= 16, so
+a room holds its N/2 starting agents and the N/2 arriving ones with free cells to spare.
+
+Instance for (L, N, seed): with ``default_rng(seed)``, N/2 distinct cells of the top room (the starts
+of agents 0 .. N/2-1), N/2 of the bottom room (the starts of the others), then N/2 distinct goal
+cells in the bottom room and N/2 in the top room, each a ``choice`` without replacement. A start may
+be another agent's goal, as in the Bottleneck.
+
+Episode limit: ``2L + 100 + 10 (N - 2)`` (the Bottleneck's 2L + 100 for two agents, ten more steps
+per extra agent: agents heading one way can pass the corridor as a convoy, but the two directions
+must take turns).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .layout import Layout, make_layout
+from .maps import BOTTLENECK_WIDTH, CORRIDOR_COL
+
+CROWD_TRAIN_AGENTS = (2, 4, 6, 8)
+CROWD_TEST_AGENTS = (2, 4, 6, 8, 12, 16)
+CROWD_TEST_LENGTHS = (5, 10, 20, 50)
+MAX_CROWD = 16
+
+
+def room_rows(agents: int) -> int:
+    return 2 if agents <= 8 else 3 if agents <= 12 else 4
+
+
+def _check(length: int, agents: int) -> None:
+    if not isinstance(length, (int, np.integer)) or length < 1:
+        raise ValueError(f"length: the corridor length must be an integer >= 1, got {length!r}")
+    if not isinstance(agents, (int, np.integer)) or agents < 2 or agents % 2 or agents > MAX_CROWD:
+        raise ValueError(f"agents: an even number from 2 to {MAX_CROWD}, got {agents!r}")
+
+
+def crowd_obstacles(length: int, agents: int) -> np.ndarray:
+    """(L + 2R, 9) bool obstacles: two rooms of R rows joined by the one-cell corridor."""
+    _check(length, agents)
+    R = room_rows(agents)
+    grid = np.zeros((length + 2 * R, BOTTLENECK_WIDTH), dtype=bool)
+    grid[R : R + length, :] = True
+    grid[R : R + length, CORRIDOR_COL] = False
+    return grid
+
+
+def crowd_starts_goals(length: int, agents: int, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
+    _check(length, agents)
+    R, half = room_rows(agents), agents // 2
+    rng = np.random.default_rng(seed)
+    top = np.array([(r, c) for r in range(R) for c in range(BOTTLENECK_WIDTH)], np.int64)
+    bottom = top + np.array([R + length, 0])
+
+    def pick(room: np.ndarray) -> np.ndarray:
+        return room[rng.choice(len(room), half, replace=False)]
+
+    starts = np.concatenate([pick(top), pick(bottom)])
+    goals = np.concatenate([pick(bottom), pick(top)])
+    return starts, goals
+
+
+def crowd_episode_steps(length: int, agents: int) -> int:
+    return 2 * length + 100 + 10 * (agents - 2)
+
+
+def crowd_layout(length: int, agents: int, seed: int | None, max_episode_steps: int | None = None) -> Layout:
+    starts, goals = crowd_starts_goals(length, agents, seed)
+    steps = max_episode_steps or crowd_episode_steps(length, agents)
+    return make_layout(crowd_obstacles(length, agents), starts, goals, max_episode_steps=steps)
