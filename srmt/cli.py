@@ -238,8 +238,10 @@ def _render(args: argparse.Namespace) -> int:
             raise ValueError(f"map: {args.map} does not exist") from None
     with progress_bar(0, "render", unit="step") as bar:
         ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
-                            map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar)  # fmt: skip
-    where = args.map or f"bottleneck L={args.length} seed={args.seed}"
+                            map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar,
+                            agents=args.agents)  # fmt: skip
+    task = f"crowd N={args.agents}" if args.agents > 2 else "bottleneck"
+    where = args.map or f"{task} L={args.length} seed={args.seed}"
     path = write_episode(ep, args.out, title=f"{name} on {where}")
     m = ep.metrics
     print(f"{path}: {ep.frames - 1} steps, CSR {m.get('CSR', float('nan')):.0f}, ISR {m.get('ISR', float('nan')):.2f}")
@@ -257,10 +259,14 @@ def _analyze_memory(args: argparse.Namespace) -> int:
     check_writable(Path(args.out), "out")
     policy, cfg = _policy_of(args.checkpoint)
     with progress_bar(len(lengths) * args.seeds, "analyze-memory") as bar:
-        summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds),
+        summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds), agents=args.agents,
                                  title=cfg.model.core.upper(), progress=bar)  # fmt: skip
+    if "same_room_mean" in summary:
+        print(f"same-room pairs: mean memory distance {summary['same_room_mean']:.3f} vs {summary['other_mean']:.3f} "
+              f"for the others (Mann-Whitney p = {summary['mannwhitney_p']:.2g})")  # fmt: skip
     print(
-        f"{summary['steps']} steps: Pearson r = {summary['pearson_r']:.3f} (p = {summary['pearson_p']:.2g}), "
+        f"{summary['steps']} agent-pair steps: Pearson r = {summary['pearson_r']:.3f} "
+        f"(p = {summary['pearson_p']:.2g}), "
         f"Spearman rho = {summary['spearman_rho']:.3f} (p = {summary['spearman_p']:.2g}); plot in {args.out}"
     )
     return 0
@@ -390,6 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--length", type=int, default=30, help="Bottleneck corridor length")
     ren.add_argument("--seed", type=int, default=0, help="Bottleneck test seed (instance)")
     ren.add_argument("--map", help="a POGEMA ASCII map file with agents (a-z) and goals (A-Z) instead")
+    ren.add_argument("--agents", type=int, default=2, help="more than 2: a crowded bottleneck with that many agents")
     ren.add_argument("--steps", type=int, help="episode limit (default: 2L + 100, or 256 with --map)")
     ren.add_argument("--greedy", action="store_true")
     ren.add_argument("--out", default="episode.svg", help="*.svg or *.gif")
@@ -398,6 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     mem.add_argument("--checkpoint", required=True)
     mem.add_argument("--lengths", default="5,10,20,30", help="corridor lengths of the episodes")
     mem.add_argument("--seeds", type=int, default=10, help="test seeds 0..seeds-1 per length")
+    mem.add_argument("--agents", type=int, default=2, help="more than 2: crowded bottlenecks with that many agents")
     mem.add_argument("--out", default="memory", help="folder for the plot and the JSON summary")
     mem.set_defaults(func=_analyze_memory)
     qs = sub.add_parser("quickstart", help="train SRMT and RMT (sparse reward), evaluate, plot, animate")

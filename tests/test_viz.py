@@ -41,3 +41,18 @@ def test_policy_episode_records_memory():
     torch.manual_seed(0)
     ep = render_episode(policy=ActorCritic(ModelConfig(core="srmt")), length=3, seed=1)
     assert ep.memories is not None and ep.memories.shape == (ep.frames - 1, 2, 16)
+
+
+def test_memory_analysis_of_a_crowd_counts_every_pair_and_compares_rooms(tmp_path):
+    from srmt.viz.memory import analyze_memory, memory_distances
+
+    torch.manual_seed(0)
+    policy = ActorCritic(ModelConfig(core="srmt"))
+    cos, grid, same = memory_distances(policy, [3], range(2), agents=4)
+    assert len(cos) == len(grid) == len(same) > 0 and same.dtype == bool
+    assert ((cos >= 0) & (cos <= 2)).all() and (grid >= 1).all()  # two active agents never share a cell
+    ep = render_episode(policy=policy, length=3, seed=0, agents=4)
+    assert ep.memories.shape[1:] == (4, 16) and ep.positions.shape[1] == 4
+    summary = analyze_memory(policy, tmp_path, lengths=[3], seeds=range(2), agents=4)
+    assert summary["agents"] == 4 and {"same_room_mean", "mannwhitney_p"} <= set(summary)
+    assert summary["steps"] == len(cos) and (tmp_path / "memory_vs_distance.png").exists()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import torch
 
+from ..envs.crowd import crowd_layout
 from ..envs.grid import GridEnv
 from ..envs.layout import make_layout
 from ..envs.maps import bottleneck_layout
@@ -27,13 +28,18 @@ def render_episode(
     greedy: bool = False,
     torch_seed: int = 0,
     progress=None,
+    agents: int = 2,
 ) -> Episode:
+    """``agents`` > 2: the crowded bottleneck of that many agents (``envs/crowd.py``) instead."""
+    task = "crowd" if agents > 2 else "bottleneck"
     if map_text is not None:
         layout = make_layout(map_text, max_episode_steps=max_steps or 256)
+    elif task == "crowd":
+        layout = crowd_layout(length, agents, seed, max_steps)
     else:
         layout = bottleneck_layout(length, seed, max_steps or test_episode_steps(length))
     env = GridEnv([layout], auto_reset=False, observation="srmt", **ENGINE_SETTINGS)
-    seeds = torch.tensor([episode_seed(Case(length, seed, layout.max_episode_steps), torch_seed)])
+    seeds = torch.tensor([episode_seed(Case(length, seed, layout.max_episode_steps, agents, task), torch_seed)])
     if policy is not None:
         act = policy_act_fn(policy, greedy, seeds)
         state = policy.initial_state(1, env.N)
