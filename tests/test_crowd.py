@@ -86,3 +86,19 @@ def test_training_batch_mixes_sizes_and_records_name_them():
     assert len(cases) == 6 * 4 * 10 and {c.agents for c in cases} == set(CROWD_TEST_AGENTS)
     rec = make_record({"CSR": 1.0}, 5, 0, agents=12, task="crowd")
     assert rec["env_grid_search"] == {"map_name": "crowd-N12-L5", "corridor_length": 5, "num_agents": 12, "seed": 0}
+
+
+def test_crowd_preset_trains_and_evaluates_on_its_training_maps(tmp_path):
+    from dataclasses import replace
+
+    from srmt.config import preset
+    from srmt.ppo.trainer import Trainer
+    from srmt.runlog import read_log
+
+    cfg = replace(preset("crowd-sparse"), num_envs=8, minibatches=2, total_steps=8 * 5 * 8 * 2, eval_every=2,
+                  eval_seeds=1, threads=1)  # fmt: skip
+    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    assert trainer.steps_per_update == 8 * (2 + 4 + 6 + 8) // 4 * 8  # agents counted over the mixed batch
+    trainer.run()
+    evals = [r for r in read_log(tmp_path / "run") if "charts/eval_CSR" in r]
+    assert evals and 0.0 <= evals[-1]["charts/eval_CSR"] <= 1.0
