@@ -1,0 +1,35 @@
+"""Our generators rebuild the POGEMA benchmark's published maps exactly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from srmt.envs.benchmark_maps import benchmark_map, map_names, read_maps_yaml, to_ascii
+
+DATA = Path(__file__).parent / "data" / "pogema_benchmark"
+
+
+@pytest.mark.parametrize("kind", ["mazes", "random"])
+def test_validation_maps_equal_the_published_ones(kind):
+    published = read_maps_yaml((DATA / f"{kind}-maps.yaml").read_text())
+    names = map_names(f"validation-{kind}")
+    assert len(names) == 128 and set(names) == set(published)
+    equal = [name for name in names if to_ascii(benchmark_map(name)) == published[name]]
+    assert len(equal) == 128
+
+
+def test_training_sets_and_bad_names():
+    assert len(map_names("training-mazes")) == 2048 and map_names("training-random")[0] == "training-random-seed-128"
+    assert benchmark_map("training-mazes-seed-0128").shape[0] in range(17, 22)
+    with pytest.raises(ValueError, match="not in validation-mazes"):
+        benchmark_map("validation-mazes-seed-128")
+    with pytest.raises(ValueError, match="unknown benchmark map"):
+        benchmark_map("moving-ai-seed-1")
+
+
+def test_warehouse_map_is_read_from_the_benchmark_file():
+    maps = read_maps_yaml((DATA / "warehouse-maps.yaml").read_text())
+    rows = maps["wfi_warehouse"].splitlines()
+    assert (len(rows), len(rows[0])) == (33, 46)
