@@ -157,9 +157,9 @@ def _eval(args: argparse.Namespace) -> int:
                                        algorithm=name, suite=suite,
                                        greedy=args.greedy, backend=args.backend, **meta))  # fmt: skip
         took = time.perf_counter() - start
-        csr = sum(r["CSR"] for r in results) / len(results)
-        isr = sum(r["ISR"] for r in results) / len(results)
-        summary = f"{len(cases)} episodes in {took:.1f} s  CSR {csr:.3f}  ISR {isr:.3f}"
+        shown = [k for k in ("CSR", "ISR", "avg_throughput") if all(k in r for r in results)]
+        means = "  ".join(f"{k} {sum(r[k] for r in results) / len(results):.3f}" for k in shown)
+        summary = f"{len(cases)} episodes in {took:.1f} s  {means}"
         if ctx.main:
             print(f"{name:<14} {what}: {summary}", file=sys.stderr)
     if not ctx.main:  # rank 0 writes the one records file
@@ -367,7 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="evaluate checkpoints (and scripted baselines) on a test suite")
     ev.add_argument("--checkpoint", nargs="+", help="run folders or checkpoint files (several: seeds, methods)")
     ev.add_argument("--scripted", nargs="+", choices=["path_following", "random"], help="scripted baselines")
-    ev.add_argument("--suite", default="bottleneck-test", help="bottleneck-test | bottleneck-train | bottleneck-quick")
+    ev.add_argument("--suite", default="bottleneck-test",
+                    help="bottleneck-test | bottleneck-train | bottleneck-quick | crowd-test | crowd-train | "
+                    "lifelong-mazes | lifelong-random")  # fmt: skip
     ev.add_argument("--lengths", help="custom corridor lengths, e.g. 5,100,1000 (test seeds 0-9, limit 2L+100)")
     ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
     ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")

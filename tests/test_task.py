@@ -251,3 +251,16 @@ def test_path_following_solves_a_single_agent():
         _, rew, _, _, info = env.step(path_following_actions(env))
         total += float(rew.sum())
     assert total == 1.0
+
+
+def test_path_cache_overflow_keeps_the_fields_it_needs():
+    from srmt.envs.paths import PathFields
+
+    env = eval_env([(L, s, 2 * L + 100) for L in (3, 12, 30) for s in range(3)])
+    env.reset()
+    full = env.paths.next.clone()
+    small = PathFields(env, cache_size=3)  # fewer slots than one refresh needs
+    b, n = env.exists.nonzero(as_tuple=True)
+    small.refresh(b[:4], n[:4])  # fills the cache
+    small.refresh(b, n)  # overflows: must recompute the cached ones too
+    assert torch.equal(small.next, full)

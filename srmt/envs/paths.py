@@ -78,9 +78,13 @@ class PathFields:
         for k, key in enumerate(keys):
             if key not in self._cache and key not in missing:
                 missing[key] = k
+        if missing and len(self._cache) + len(missing) > self.cache_size:
+            # Full: start over with just the fields this call needs (those cached a moment ago too).
+            self._cache.clear()
+            missing = {}
+            for k, key in enumerate(keys):
+                missing.setdefault(key, k)
         if missing:
-            if len(self._cache) + len(missing) > self.cache_size:
-                self._cache.clear()
             self._compute(list(missing), [int(b[k]) for k in missing.values()])
         self.next[b, n] = torch.stack([self._cache[key] for key in keys])
 

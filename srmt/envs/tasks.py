@@ -3,6 +3,9 @@
 - ``bottleneck-train``: 16 maps, L in {3, 4, 5, 6, 7, 8, 12, 16, 17, 18, 20, 21, 22, 23, 24, 27},
   episode limit 512.
 - ``bottleneck-test``: 58 maps, L = 3..50 and 100, 200, ..., 1000; limit 2L + 100; seeds 0..9.
+- ``lifelong-mazes`` / ``lifelong-random``: the POGEMA lifelong benchmark's protocol on its 128 validation
+  maps (``benchmark_maps.py``): N in {8, 16, 24, 32, 48, 64}, ``restart``, ``soft``, radius 5, starts and goal
+  sequences of POGEMA's generator with seed 0, 128 steps (mazes) or 256 (random); metric ``avg_throughput``.
 - ``crowd-test``: crowded bottlenecks (``crowd.py``), N in {2, 4, 6, 8, 12, 16} x L in {5, 10, 20, 50} x
   seeds 0..9, limit 2L + 100 + 10 (N - 2); ``crowd-train``: the 16 training lengths x N in {2, 4, 6, 8}.
 
@@ -41,13 +44,34 @@ class Case(NamedTuple):
     seed: int
     max_steps: int
     agents: int = 2
-    task: str = "bottleneck"  # bottleneck | crowd
+    task: str = "bottleneck"  # bottleneck | crowd | lifelong-mazes | lifelong-random (seed: the map's)
+
+
+LIFELONG_AGENTS = (8, 16, 24, 32, 48, 64)
+LIFELONG_SETTINGS = dict(collision_system="soft", on_target="restart", obs_radius=5)
+LIFELONG_ENV_SEED = 0  # the benchmark's environment seed (starts, goals) on every map
+
+
+def lifelong_map_name(case: Case) -> str:
+    return f"validation-{case.task.removeprefix('lifelong-')}-seed-{case.seed:03d}"
 
 
 def case_layout(case: Case) -> Layout:
     if case.task == "crowd":
         return crowd_layout(case.length, case.agents, case.seed, case.max_steps)
+    if case.task.startswith("lifelong-"):
+        from .benchmark_maps import benchmark_map
+        from .layout import lifelong_goal_sequences, make_layout, random_starts_goals
+
+        obstacles = benchmark_map(lifelong_map_name(case))
+        starts, goals = random_starts_goals(obstacles, case.agents, LIFELONG_ENV_SEED)
+        sequences = lifelong_goal_sequences(obstacles, goals, LIFELONG_ENV_SEED, case.max_steps + 1)
+        return make_layout(obstacles, starts, sequences, case.max_steps)
     return bottleneck_layout(case.length, case.seed, case.max_steps)
+
+
+def engine_settings(task: str) -> dict:
+    return LIFELONG_SETTINGS if task.startswith("lifelong-") else ENGINE_SETTINGS
 
 
 @dataclass(frozen=True)
@@ -75,6 +99,8 @@ MAP_SETS = {
     "bottleneck-test": MapSet("bottleneck-test", TEST_LENGTHS),
     "bottleneck-train": MapSet("bottleneck-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS),
     "bottleneck-quick": MapSet("bottleneck-quick", QUICK_LENGTHS),
+    "lifelong-mazes": MapSet("lifelong-mazes", (0,), tuple(range(128)), 128, LIFELONG_AGENTS, "lifelong-mazes"),
+    "lifelong-random": MapSet("lifelong-random", (0,), tuple(range(128)), 256, LIFELONG_AGENTS, "lifelong-random"),
     "crowd-test": MapSet("crowd-test", CROWD_TEST_LENGTHS, agents=CROWD_TEST_AGENTS, task="crowd"),
     "crowd-train": MapSet(
         "crowd-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS, agents=CROWD_TRAIN_AGENTS, task="crowd"
@@ -151,10 +177,16 @@ def eval_env(
     each run once (no auto-reset); fewer agents than the batch's most are padded."""
     cases = [c if isinstance(c, Case) else Case(*c) for c in cases]
     for c in cases:
+        if c.task.startswith("lifelong-"):
+            continue  # no corridor
         if not isinstance(c.length, (int, np.integer)) or c.length < 1:
             raise ValueError(f"length: the corridor length must be an integer >= 1, got {c.length!r}")
+    tasks = {c.task for c in cases}
+    if len(tasks) > 1:
+        raise ValueError(f"cases: one task per batch, got {', '.join(sorted(tasks))}")
     layouts = [case_layout(c) for c in cases]
-    return GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **ENGINE_SETTINGS)
+    settings = engine_settings(tasks.pop())
+    return GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **settings)
 
 
 def crowd_train_env(

@@ -21,9 +21,12 @@ SUMMARY_METRICS = ("CSR", "ISR", "SoC")
 
 
 def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task: str = "bottleneck", **meta) -> dict:
-    """A pogema-toolbox record; crowd episodes also name their number of agents (``num_agents``)."""
+    """A pogema-toolbox record; crowd and lifelong episodes also name their number of agents
+    (``num_agents``), lifelong ones their benchmark map, as the benchmark's own records do."""
     grid = {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed}
-    if task == "crowd":
+    if task.startswith("lifelong-"):
+        grid = {"map_name": f"validation-{task.removeprefix('lifelong-')}-seed-{seed:03d}", "num_agents": agents}
+    elif task == "crowd":
         grid = {"map_name": f"crowd-N{agents}-L{length}", "corridor_length": length, "num_agents": agents, "seed": seed}
     return {"metrics": metrics, "env_grid_search": grid, **meta}
 
@@ -37,12 +40,14 @@ def write_results(records: list[dict], path: str | Path, indent: int | None = 1)
     tmp.replace(path)
     csv_path = path.with_suffix(".csv")
     keys = sorted({k for r in records for k in r["metrics"]})
+    grid = [k for k in ("map_name", "corridor_length", "num_agents", "seed") if any(k in r["env_grid_search"]
+                                                                                   for r in records)]  # fmt: skip
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["algorithm", "reward", "train_seed", "corridor_length", "seed", *keys])
+        w.writerow(["algorithm", "reward", "train_seed", *grid, *keys])
         for r in records:
             g = r["env_grid_search"]
-            w.writerow([r["algorithm"], r.get("reward", ""), r.get("train_seed", ""), g["corridor_length"], g["seed"],
+            w.writerow([r["algorithm"], r.get("reward", ""), r.get("train_seed", ""), *(g.get(k, "") for k in grid),
                         *(r["metrics"].get(k, "") for k in keys)])  # fmt: skip
     return path, csv_path
 
@@ -133,26 +138,32 @@ def tables(summary: dict) -> list[tuple[str, list[tuple[str, str]]]]:
     return [(r, sorted(k for k in summary if k[1] == r) + (floor if r else [])) for r in rewards]
 
 
+def table_metrics(records: list[dict]) -> tuple[str, ...]:
+    """CSR, ISR and SoC; lifelong records have throughput instead."""
+    return SUMMARY_METRICS if any("CSR" in r["metrics"] for r in records) else ("avg_throughput",)
+
+
 def markdown_report(records: list[dict], compare: tuple[str, str] | None = None, metric: str = "CSR") -> str:
-    summary = summarize(records)
+    shown = table_metrics(records)
+    summary = summarize(records, shown)
     axis = "N" if axis_of(records) == "num_agents" else "L"
     lines = []
     for reward, methods in tables(summary):
         title = f"reward `{reward}`" if reward else "results"
         lines.append(f"### {title}\n")
-        head = f"| {axis} | " + " | ".join(f"{m[0]} CSR | {m[0]} ISR | {m[0]} SoC" for m in methods) + " |"
-        lines += [head, "|" + "---|" * (1 + 3 * len(methods))]
+        head = f"| {axis} | " + " | ".join(f"{m[0]} {name}" for m in methods for name in shown) + " |"
+        lines += [head, "|" + "---|" * (1 + len(shown) * len(methods))]
         lengths = sorted({L for m in methods for L in summary[m] if L != "all"}) + ["all"]
         for L in lengths:
             cells = []
             for m in methods:
                 row = summary[m].get(L)
-                for name in ("CSR", "ISR", "SoC"):
+                for name in shown:
                     if row is None or row[name] is None:
                         cells.append("\u2014" if row is not None else "")
                         continue
                     mean, lo, hi = row[name]
-                    digits = 0 if name == "SoC" else 2
+                    digits = {"SoC": 0, "avg_throughput": 3}.get(name, 2)
                     cells.append(f"{mean:.{digits}f} ± {(hi - lo) / 2:.{digits}f}")
             lines.append(f"| {L} | " + " | ".join(cells) + " |")
         seeds = ", ".join(f"{m[0]}: {summary[m]['all']['train_seeds']}" for m in methods)

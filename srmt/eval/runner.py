@@ -16,6 +16,12 @@ from .sampling import gumbel_noise
 from .suites import Case
 
 METRIC_KEYS = ("CSR", "ISR", "SoC", "makespan", "ep_length", "SoC_ref", "throughput")
+LIFELONG_METRIC_KEYS = ("avg_throughput",)
+
+
+def metric_keys(env: GridEnv) -> tuple[str, ...]:
+    return LIFELONG_METRIC_KEYS if env.on_target == "restart" else METRIC_KEYS
+
 
 # act(obs, state, reset, active, step) -> (actions (B, N), new state)
 ActFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int], tuple[torch.Tensor, torch.Tensor]]
@@ -57,7 +63,8 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor, progress=None) -
         raise ValueError("env: run_episodes needs an engine built with auto_reset=False")
     obs, info = env.reset()
     reset, active = env.exists.clone(), info["active"]
-    results = {k: torch.full((env.B,), float("nan"), device=env.device) for k in METRIC_KEYS}
+    keys = metric_keys(env)
+    results = {k: torch.full((env.B,), float("nan"), device=env.device) for k in keys}
     recorded = torch.zeros(env.B, dtype=torch.bool, device=env.device)
     step = 0
     while not bool(recorded.all()):
@@ -69,7 +76,7 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor, progress=None) -
             ep = info["episode"]
             fresh = ~recorded[ep["env_ids"]]
             ids = ep["env_ids"][fresh]
-            for k in METRIC_KEYS:
+            for k in keys:
                 results[k][ids] = ep[k][fresh]
             recorded[ids] = True
             if progress is not None:
@@ -118,7 +125,7 @@ def evaluate(
             state = torch.zeros(env.B, env.N, 0, device=device)
         metrics = run_episodes(env, act, state, progress)
         for k, i in enumerate(ids):
-            out[i] = {key: float(metrics[key][k]) for key in METRIC_KEYS}
+            out[i] = {key: float(value[k]) for key, value in metrics.items()}
     return out  # type: ignore[return-value]
 
 
