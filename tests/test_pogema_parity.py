@@ -171,3 +171,31 @@ def test_run_in_pogema_drives_the_real_environment_like_ours():
     ep = info["episode"]
     for key, value in ref.items():
         assert float(ep[key][0]) == pytest.approx(value), key
+
+
+def test_lifelong_benchmark_cases_are_pogemas_episodes():
+    """A lifelong-mazes case: pogema, given the benchmark map and seed 0, places the same agents and
+    goals, and the episode's throughput is the same in both engines under the same actions."""
+    from srmt.envs.benchmark_maps import benchmark_map, to_ascii
+    from srmt.envs.tasks import Case, case_layout, eval_env
+
+    case = Case(0, 5, 32, 16, "lifelong-mazes")
+    lay = case_layout(case)
+    maze = to_ascii(benchmark_map("validation-mazes-seed-005"))
+    gc = pogema.GridConfig(map=maze, num_agents=16, seed=0, on_target="restart", collision_system="soft",
+                           obs_radius=5, max_episode_steps=32)  # fmt: skip
+    env = pogema.pogema_v0(grid_config=gc)
+    env.reset()
+    np.testing.assert_array_equal(lay.starts + 5, np.asarray(env.unwrapped.grid.positions_xy))
+    ref = env.unwrapped.get_lifelong_targets_xy(ignore_borders=True)
+    for i, seq in enumerate(ref):
+        np.testing.assert_array_equal(lay.goals[i, : len(seq)], np.asarray(seq))
+    ours = eval_env([case], observation="pogema")
+    ours.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(32):
+        actions = rng.integers(0, 5, size=16)
+        _, _, _, truncated, infos = env.step(actions.tolist())
+        _, _, _, _, info = ours.step(torch.as_tensor(actions)[None])
+    assert all(truncated)
+    assert float(info["episode"]["avg_throughput"][0]) == pytest.approx(infos[0]["metrics"]["avg_throughput"])
