@@ -21,9 +21,12 @@ from .models.config import ModelConfig
 class TrainConfig:
     task: str = "bottleneck"
     """bottleneck (the 16 training maps) | crowd (those corridors with 2, 4, 6 and 8 agents, see
-    srmt/envs/crowd.py) | corridor (one agent, a 5-cell corridor: the smoke test)"""
+    srmt/envs/crowd.py) | lifelong-mazes | lifelong-random (the POGEMA benchmark's training maps, restart,
+    soft, radius 5) | corridor (one agent, a 5-cell corridor: the smoke test)"""
+    agents: int = 64
+    """agents per environment of the lifelong tasks"""
     reward: str = "sparse"
-    """sparse | directional | directional_negative | moving_negative | dense"""
+    """sparse | directional | directional_negative | moving_negative | dense | follower (lifelong)"""
     instances: str = "fresh"
     """fresh: a new start/goal draw every episode; fixed: one per environment (the reference)"""
     episode_steps: int = 512
@@ -92,8 +95,12 @@ class TrainConfig:
             raise ValueError(f"minibatches: {self.minibatches} is more than num_envs {self.num_envs}")
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
-        choices = {"task": ("bottleneck", "crowd", "corridor"), "instances": ("fresh", "fixed"),
-                   "lr_schedule": ("kl_adaptive", "constant", "linear"), "reward": REWARD_NAMES}  # fmt: skip
+        choices = {
+            "task": ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random"),
+            "instances": ("fresh", "fixed"),
+            "lr_schedule": ("kl_adaptive", "constant", "linear"),
+            "reward": (*REWARD_NAMES, "follower"),
+        }
         for name, valid in choices.items():
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
@@ -147,6 +154,18 @@ for _r in ("sparse", "directional", "moving_negative"):
     # Crowds: the same recipe on the mixed 2/4/6/8-agent corridors; their periodic evaluation plays
     # 16 lengths x 4 crowd sizes x 2 seeds.
     PRESETS[f"crowd-{_r}"] = replace(_fast(_r), task="crowd", eval_seeds=2)
+# Lifelong MAPF on the benchmark's training maps. "-small" is a first CPU-sized setting (not tuned):
+# the Bottleneck model widened to 64 at radius 5, 16 environments x 64 agents. "-authors" is the
+# authors' lifelong size (SPEC 9: 64 filters x 8 blocks, core 512, 8 heads), for a GPU.
+PRESETS["lifelong-mazes-small"] = TrainConfig(
+    task="lifelong-mazes", reward="follower", num_envs=16, episode_steps=512, lr=3e-4, lr_max=1e-3, minibatches=4,
+    normalize_advantages=False, entropy_coef=0.002, eval_every=50, eval_seeds=1,
+    model=ModelConfig(obs_radius=5, encoder_filters=16, hidden=64, heads=4, gru_hidden=64),
+)  # fmt: skip
+PRESETS["lifelong-mazes-authors"] = replace(
+    PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000,
+    model=ModelConfig(obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512),
+)  # fmt: skip
 PRESETS["smoke"] = TrainConfig(
     task="corridor",
     reward="sparse",

@@ -13,9 +13,11 @@ import shutil
 from pathlib import Path
 
 CSV_KEYS = (
-    "update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/reward",
-    "charts/ep_length", "charts/episodes", "charts/eval_CSR", "charts/eval_ISR", "losses/policy",
-    "losses/value", "losses/entropy", "losses/approx_kl", "losses/kl", "losses/clip_frac", "losses/grad_norm",
+    "update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/avg_throughput",
+    "charts/reward",
+    "charts/ep_length", "charts/episodes", "charts/eval_CSR", "charts/eval_ISR", "charts/eval_throughput",
+    "losses/policy", "losses/value", "losses/entropy", "losses/approx_kl", "losses/kl", "losses/clip_frac",
+    "losses/grad_norm",
 )  # fmt: skip
 LOG_FILES = ("log.jsonl", "log.csv", "tb")
 

@@ -33,3 +33,22 @@ def test_warehouse_map_is_read_from_the_benchmark_file():
     maps = read_maps_yaml((DATA / "warehouse-maps.yaml").read_text())
     rows = maps["wfi_warehouse"].splitlines()
     assert (len(rows), len(rows[0])) == (33, 46)
+
+
+def test_lifelong_training_runs_on_the_training_maps(tmp_path):
+    from dataclasses import replace
+
+    from srmt.config import preset
+    from srmt.envs.tasks import lifelong_train_env
+    from srmt.ppo.trainer import Trainer
+    from srmt.runlog import read_log
+
+    env = lifelong_train_env(3, agents=8, episode_steps=16, seed=1)
+    env.reset(seed=1)
+    assert env.exists.sum(1).tolist() == [8, 8, 8] and env.on_target == "restart" and env.r == 5
+    cfg = replace(preset("lifelong-mazes-small"), num_envs=2, agents=8, episode_steps=16, minibatches=2,
+                  total_steps=2 * 8 * 8 * 4, eval_every=2, eval_seeds=1, threads=1)  # fmt: skip
+    Trainer(cfg, tmp_path / "run", progress=False).run()
+    rows = read_log(tmp_path / "run")
+    assert any("charts/eval_throughput" in r for r in rows) and (tmp_path / "run" / "best.pt").exists()
+    assert rows[-1]["charts/episodes"] >= 0 and rows[-1]["agent_steps"] == 2 * 8 * 8 * 4

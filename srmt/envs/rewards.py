@@ -12,6 +12,10 @@ an agent that was active, a shaping term:
 | dense                | -0.01            | -0.01                                              |
 | sparse               | 0                | 0                                                  |
 
+``follower`` (lifelong MAPF, as the benchmark's Follower learns it): +0.01 for a step onto the next
+cell of the agent's path to its current goal, nothing else (no arrival bonus: in lifelong runs the
+goal is only the path's end).
+
 "Along path": the agent now stands on the next cell of the shortest path it had before the step.
 ``env`` is POGEMA's own reward for any on_target mode (team reward under ``nothing``).
 """
@@ -51,5 +55,6 @@ REWARDS: dict[str, Callable[[RewardInputs], torch.Tensor]] = {
     "directional_negative": _path(-0.005, -0.01),
     "dense": _shaped(lambda x: torch.full_like(x.env_reward, -0.01)),
     "moving_negative": _shaped(lambda x: torch.where(x.move_action, -0.01, -0.005)),
+    "follower": lambda x: torch.where(x.was_active & x.along_path, 0.01, 0.0),
 }
-NEEDS_PATHS = {"directional", "directional_negative"}
+NEEDS_PATHS = {"directional", "directional_negative", "follower"}

@@ -53,7 +53,14 @@ LIFELONG_ENV_SEED = 0  # the benchmark's environment seed (starts, goals) on eve
 
 
 def lifelong_map_name(case: Case) -> str:
-    return f"validation-{case.task.removeprefix('lifelong-')}-seed-{case.seed:03d}"
+    """The benchmark map of a lifelong case: seeds 0-127 are the validation maps, higher ones the
+    training maps of the same kind."""
+    from .benchmark_maps import SETS
+
+    kind = case.task.removeprefix("lifelong-")
+    prefix = "validation" if case.seed < 128 else "training"
+    digits = len(str(max(SETS[f"{prefix}-{kind}"][1])))
+    return f"{prefix}-{kind}-seed-{str(case.seed).zfill(digits)}"
 
 
 def case_layout(case: Case) -> Layout:
@@ -72,6 +79,11 @@ def case_layout(case: Case) -> Layout:
 
 def engine_settings(task: str) -> dict:
     return LIFELONG_SETTINGS if task.startswith("lifelong-") else ENGINE_SETTINGS
+
+
+def task_radius(task: str) -> int:
+    """The observation radius a task's policies see."""
+    return engine_settings(task)["obs_radius"]
 
 
 @dataclass(frozen=True)
@@ -118,6 +130,8 @@ def train_map_cases(task: str, seeds: int, episode_steps: int) -> list[Case]:
     if task == "crowd":
         return [Case(L, s, episode_steps, n, "crowd") for n in CROWD_TRAIN_AGENTS for L in TRAIN_LENGTHS
                 for s in range(seeds)]  # fmt: skip
+    if task.startswith("lifelong-"):  # the first training maps (never the validation maps), 64 agents
+        return [Case(0, 128 + s, episode_steps, 64, task) for s in range(8 * seeds)]
     return []
 
 
@@ -216,8 +230,35 @@ def crowd_train_env(
                    num_agents=max(CROWD_TRAIN_AGENTS), **ENGINE_SETTINGS)  # fmt: skip
 
 
+def lifelong_train_env(
+    num_envs: int,
+    *,
+    task: str = "lifelong-mazes",
+    agents: int = 64,
+    reward: str = "follower",
+    seed: int = 0,
+    episode_steps: int = TRAIN_EPISODE_STEPS,
+    device: str | torch.device = "cpu",
+    env_offset: int = 0,
+) -> GridEnv:
+    """Lifelong training on the benchmark's training maps (``training-mazes`` or ``training-random``):
+    every episode a random training map with fresh POGEMA starts and goal sequences for ``agents``
+    agents, on a 21 x 21 canvas (the largest map)."""
+    from .benchmark_maps import SETS
+
+    seeds = list(SETS["training-" + task.removeprefix("lifelong-")][1])
+
+    def draw(rng: np.random.Generator) -> Layout:
+        return case_layout(Case(0, int(rng.choice(seeds)), episode_steps, agents, task))
+
+    rngs = [np.random.default_rng([seed, env_offset + b]) for b in range(num_envs)]
+    return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation="srmt",
+                   device=device, env_offset=env_offset, canvas_shape=(21, 21), num_agents=agents,
+                   **LIFELONG_SETTINGS)  # fmt: skip
+
+
 CORRIDOR = "a...A"
-TASKS = ("bottleneck", "crowd", "corridor")
+TASKS = ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random")
 
 
 def corridor_train_env(
@@ -252,4 +293,7 @@ def make_train_env(cfg, device: str | torch.device = "cpu", rank: int = 0, world
     if cfg.task == "corridor":
         return corridor_train_env(per_rank, reward=cfg.reward, episode_steps=cfg.episode_steps, device=device,
                                   env_offset=offset)  # fmt: skip
+    if cfg.task.startswith("lifelong-"):
+        return lifelong_train_env(per_rank, task=cfg.task, agents=cfg.agents, reward=cfg.reward, seed=cfg.seed,
+                                  episode_steps=cfg.episode_steps, device=device, env_offset=offset)  # fmt: skip
     raise ValueError(f"task: unknown name {cfg.task!r}; valid: {', '.join(TASKS)}")

@@ -25,10 +25,11 @@ class Rollout(NamedTuple):
 
 
 class EpisodeStats:
-    """Running sums of finished episodes' metrics, read and cleared by the logger."""
+    """Running sums of finished episodes' metrics (``keys``, and the mean per-agent return), read and
+    cleared by the logger."""
 
-    def __init__(self, device: torch.device | str = "cpu") -> None:
-        self.device = device
+    def __init__(self, device: torch.device | str = "cpu", keys: tuple[str, ...] = ("CSR", "ISR", "ep_length")):
+        self.device, self.keys = device, (*keys, "reward")
         self.clear()
 
     def clear(self) -> None:
@@ -37,7 +38,7 @@ class EpisodeStats:
 
     def add(self, episode: dict[str, torch.Tensor], returns: torch.Tensor) -> None:
         self.count += len(episode["env_ids"])
-        for key in ("CSR", "ISR", "ep_length"):
+        for key in self.keys[:-1]:
             self.sums[key] = self.sums.get(key, 0.0) + float(episode[key].sum())
         self.sums["reward"] = self.sums.get("reward", 0.0) + float(returns.sum())
 
@@ -46,11 +47,10 @@ class EpisodeStats:
 
     def global_means(self, all_sum) -> tuple[dict[str, float], int]:
         """Means and count over the episodes of every process (``all_sum`` sums over processes)."""
-        keys = ("CSR", "ISR", "ep_length", "reward")
-        values = [float(self.count)] + [self.sums.get(k, 0.0) for k in keys]
+        values = [float(self.count)] + [self.sums.get(k, 0.0) for k in self.keys]
         totals = all_sum(torch.tensor(values, dtype=torch.float64, device=self.device)).cpu()
         count = int(totals[0])
-        return ({k: float(v) / count for k, v in zip(keys, totals[1:])} if count else {}), count
+        return ({k: float(v) / count for k, v in zip(self.keys, totals[1:])} if count else {}), count
 
 
 class RolloutWorker:
@@ -69,7 +69,8 @@ class RolloutWorker:
         self.reset = env.exists.clone()
         self.active = info["active"].clone()
         self.returns = torch.zeros(env.B, device=env.device)
-        self.stats = EpisodeStats(env.device)
+        lifelong = env.on_target == "restart"
+        self.stats = EpisodeStats(env.device, ("avg_throughput",) if lifelong else ("CSR", "ISR", "ep_length"))
 
     @torch.inference_mode()
     def collect(self, T: int) -> Rollout:

@@ -17,7 +17,7 @@ import torch
 from .. import distributed
 from ..checkpoint import CheckpointError, list_checkpoints, load_newest_good, save_checkpoint
 from ..config import TrainConfig
-from ..envs.tasks import make_train_env, train_map_cases
+from ..envs.tasks import make_train_env, task_radius, train_map_cases
 from ..eval.runner import evaluate
 from ..models.policy import ActorCritic
 from ..runfolder import Interrupted, prepare_run_folder, stop_signals
@@ -79,8 +79,9 @@ class Trainer:
                     raise ValueError(f"resume: the run in {self.out} was made with {name}={getattr(saved, name)}, "
                                      f"not {getattr(cfg, name)}")  # fmt: skip
         self.cfg = cfg
-        if cfg.model.obs_radius != 2:
-            raise ValueError(f"obs_radius: the {cfg.task} task observes a 5x5 window (2), got {cfg.model.obs_radius}")
+        radius = task_radius(cfg.task)
+        if cfg.model.obs_radius != radius:
+            raise ValueError(f"obs_radius: the {cfg.task} task observes radius {radius}, got {cfg.model.obs_radius}")
         # Processes of one machine share its cores: a fixed split, unless the user chose a count.
         set_threads(cfg.threads or (threads_per_job(ctx.local_world) if ctx.active else 0))
         torch.manual_seed(cfg.seed)
@@ -238,14 +239,16 @@ class Trainer:
             return {}
         results = evaluate(cases, self.policy, greedy=False, device=self.device)
         self.policy.train()
-        csr = sum(r["CSR"] for r in results) / len(results)
-        isr = sum(r["ISR"] for r in results) / len(results)
-        score = (csr, isr)
-        self.solved_streak = self.solved_streak + 1 if csr == 1.0 else 0
+        mean = {k: sum(r[k] for r in results) / len(results) for k in results[0]}
+        if "avg_throughput" in mean:  # lifelong: the best policy is the one with the highest throughput
+            score, logged = (mean["avg_throughput"], 0.0), {"eval_throughput": mean["avg_throughput"]}
+        else:
+            score, logged = (mean["CSR"], mean["ISR"]), {"eval_CSR": mean["CSR"], "eval_ISR": mean["ISR"]}
+            self.solved_streak = self.solved_streak + 1 if mean["CSR"] == 1.0 else 0
         if score >= self.best:  # on ties the later (longer-trained) policy wins
             self.best = score
             save_checkpoint(self.out, 0, self._payload(), keep=0, name="best.pt")
-        return {"eval_CSR": csr, "eval_ISR": isr}
+        return logged
 
     def _nonfinite(self, what: str) -> str:
         found = list_checkpoints(self.ckpt_dir)
@@ -269,12 +272,10 @@ class Trainer:
             done = self.update / self.total_updates
             bar = "#" * int(24 * done) + "-" * (24 - int(24 * done))
             # Before the first episode ends there is nothing to average: a dash, not nan.
-            ep = {k: f"{episodes[k]:{fmt}}" if k in episodes else "\u2014" for k, fmt in
-                  (("CSR", ".3f"), ("ISR", ".3f"), ("reward", "+.3f"))}  # fmt: skip
-            line = (
-                f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  CSR {ep['CSR']}  ISR {ep['ISR']}  "
-                f"reward {ep['reward']}  lr {self.lr:.1e}"
-            )
+            shown = [k for k in self.worker.stats.keys if k != "ep_length"]
+            ep = "  ".join(f"{k} {episodes[k]:{'+.3f' if k == 'reward' else '.3f'}}" if k in episodes else f"{k} \u2014"
+                           for k in shown)  # fmt: skip
+            line = f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  {ep}  lr {self.lr:.1e}"
             end = "\r" if sys.stderr.isatty() else "\n"
             print(line, end=end, file=sys.stderr, flush=True)
         return record
