@@ -40,8 +40,10 @@ def write_results(records: list[dict], path: str | Path, indent: int | None = 1)
     tmp.replace(path)
     csv_path = path.with_suffix(".csv")
     keys = sorted({k for r in records for k in r["metrics"]})
-    grid = [k for k in ("map_name", "corridor_length", "num_agents", "seed") if any(k in r["env_grid_search"]
-                                                                                   for r in records)]  # fmt: skip
+    # Corridor records as before (length, [agents], seed); lifelong ones by benchmark map and agents.
+    grid = [k for k in ("corridor_length", "num_agents", "seed") if any(k in r["env_grid_search"] for r in records)]
+    if "corridor_length" not in grid:
+        grid = ["map_name", *grid]
     with open(csv_path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["algorithm", "reward", "train_seed", *grid, *keys])
