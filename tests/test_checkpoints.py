@@ -12,9 +12,13 @@ from srmt.eval.suites import suite_cases
 from srmt.ppo.trainer import policy_from_checkpoint
 
 SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
+# Trained in the paper regime (SPEC 7's reference behaviours): it learns late and generalises poorly
+# (RESULTS.md), so it is held to what it does on the shortest corridors only.
+PAPER = [p for p in SHIPPED if p.stem.endswith("-paper")]
+OURS = [p for p in SHIPPED if p not in PAPER]
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+@pytest.mark.parametrize("path", OURS, ids=[p.stem for p in OURS])
 def test_shipped_checkpoint_solves_short_and_long_corridors(path):
     policy, cfg = policy_from_checkpoint(load_checkpoint(path))
     results = evaluate(suite_cases("custom", lengths=[5, 60]), policy, greedy=False)
@@ -22,5 +26,17 @@ def test_shipped_checkpoint_solves_short_and_long_corridors(path):
     assert csr >= 0.95, (cfg.model.core, cfg.reward, csr)
 
 
+@pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
+def test_paper_regime_checkpoint_keeps_the_reference_behaviours_and_short_corridors(path):
+    policy, cfg = policy_from_checkpoint(load_checkpoint(path))
+    m = cfg.model
+    assert (cfg.instances, m.attn_mask, m.memory_grad, m.reset_memory) == ("fixed", "causal", "detach", False)
+    results = evaluate(suite_cases("custom", lengths=[3]), policy, greedy=False)
+    assert sum(r["CSR"] for r in results) / len(results) >= 0.5
+
+
 def test_checkpoints_are_shipped():
-    assert len(SHIPPED) >= 4
+    stems = {p.stem for p in SHIPPED}
+    # one per core for the sparse reward from the reproduction grid (ours regime), and SRMT in the paper's
+    assert {f"{core}-sparse" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
+    assert "srmt-sparse-paper" in stems
