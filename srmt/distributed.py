@@ -61,6 +61,7 @@ def init(ctx: Context, device: torch.device) -> None:
 def shutdown(ctx: Context) -> None:
     """Leaves the process group (a process that exits inside it can abort in gloo's threads)."""
     if ctx.active and dist.is_initialized():
+        dist.barrier()  # both ranks leave together: tearing gloo down while a peer still talks can abort
         dist.destroy_process_group()
 
 
