@@ -81,7 +81,7 @@ def analyze_memory(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.scatter(grid, cos, s=4, alpha=0.25)
+    ax.scatter(grid, cos, s=4, alpha=0.25, rasterized=True)  # one point per agent-pair step: a bitmap in the SVG
     ds = np.unique(grid)
     ax.plot(ds, [cos[grid == d].mean() for d in ds], color="black", label="mean per distance")
     ax.set_xlabel("grid distance between the agents (cells)")
