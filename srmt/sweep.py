@@ -184,8 +184,26 @@ def finished(out: Path, spec: RunSpec) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _from_name(name: str) -> RunSpec:
+    regime, reward, core, seed = name.split("-")
+    return RunSpec(regime, reward, core, int(seed.removeprefix("s")))
+
+
+def _table_order(spec: RunSpec) -> tuple:
+    """The grid order of ``grid`` over the whole of ``out``: reward, seed, regime, core."""
+    rewards, cores = ("sparse", "moving_negative", "directional"), ("srmt", "rmt", "attention", "gru", "empty")
+    index = lambda seq, x: seq.index(x) if x in seq else len(seq)  # noqa: E731
+    return (index(rewards, spec.reward), spec.reward, spec.seed, index(REGIMES, spec.regime), index(cores, spec.core),
+            spec.core)  # fmt: skip
+
+
 def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozenset()) -> Path:
-    """``progress.md``: one row per run of the grid, in grid order."""
+    """``progress.md``: one row per run of the grid and per run already finished in ``out`` (so a sweep
+    over part of the grid does not hide the rest), in grid order."""
+    known = {s.name for s in specs}
+    summaries = sorted((out / "summary").glob("*.json")) if (out / "summary").exists() else []
+    extra = [_from_name(p.stem) for p in summaries if p.stem not in known]
+    specs = sorted([*specs, *extra], key=_table_order)
     rows = ["| run | status | agent-steps | train wall | first eval CSR ≥ 0.9 at | test CSR | test ISR | test SoC |",
             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     done = 0

@@ -67,3 +67,16 @@ def test_killed_sweep_finishes_on_rerun_without_redoing_finished_runs(tmp_path):
         assert len(records) == 20 and {r["regime"] for r in records} == {"smoke"}
         assert json.loads(done[name])["agent_steps"] == 25600
     assert "4 of 4 runs finished" in (tmp_path / "out" / "progress.md").read_text()
+
+
+def test_progress_of_a_partial_sweep_keeps_the_runs_finished_before(tmp_path):
+    from srmt.sweep import write_progress
+
+    summary = {"stopped_early": False, "first_train_map_csr_0.9_at": None, "agent_steps": 100, "train_wall_s": 60.0,
+               "test_CSR": 0.5, "test_ISR": 0.6, "test_SoC": 300.0}  # fmt: skip
+    (tmp_path / "summary").mkdir()
+    (tmp_path / "summary" / "paper-sparse-gru-s1.json").write_text(json.dumps(summary))
+    table = write_progress(tmp_path, grid(["srmt"], ["directional"], [1], ["ours"])).read_text()
+    assert "1 of 2 runs finished" in table
+    rows = [line.split(" | ")[0] for line in table.splitlines() if line.startswith(("| paper-", "| ours-"))]
+    assert rows == ["| paper-sparse-gru-s1", "| ours-directional-srmt-s1"]  # sparse before directional
