@@ -51,7 +51,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from .checkpoint import load_newest_good
     from .config import TrainConfig, config_from_args, preset
-    from .ppo.trainer import train
+    from .training import train
 
     out = Path(args.out)
     if args.resume and args.force:
@@ -77,7 +77,8 @@ def _train(args: argparse.Namespace) -> int:
 
     main_process = from_environment().main
     if main_process:
-        print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, core {cfg.model.core}, "
+        method = f"core {cfg.model.core}" if cfg.algo == "ppo" else cfg.algo
+        print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, {method}, "
               f"reward {cfg.reward}, {cfg.total_steps:,} agent-steps -> {out}", file=sys.stderr)  # fmt: skip
     last = train(cfg, out, resume=args.resume, force=args.force)
     keys = ("agent_steps", "charts/sps", "charts/CSR", "charts/ISR", "charts/reward", "stopped_early")
@@ -113,8 +114,9 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.results import make_record, write_results
     from .eval.runner import evaluate, evaluate_in_pogema
     from .eval.suites import parse_lengths, suite_cases
-    from .ppo.trainer import policy_from_checkpoint, resolve_device
+    from .ppo.trainer import resolve_device
     from .progress import progress_bar
+    from .training import method_name, policy_from_checkpoint
 
     lengths = parse_lengths(args.lengths) if args.lengths else None
     suite = "custom" if lengths else args.suite
@@ -134,8 +136,8 @@ def _eval(args: argparse.Namespace) -> int:
         if kind == "checkpoint":
             data = load_checkpoint(what, device)
             policy, cfg = policy_from_checkpoint(data, device)
-            name = args.algorithm or cfg.model.core.upper()
-            meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=cfg.model.core)
+            name = args.algorithm or method_name(cfg)
+            meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower())
             shard = len(cases[ctx.rank :: ctx.world])
             with progress_bar(shard, f"{name} {Path(what).name}", disable=not ctx.main) as bar:
                 if args.backend == "pogema":
@@ -212,7 +214,7 @@ def _records(args: argparse.Namespace) -> list[dict]:
 
 def _policy_of(checkpoint: str):
     from .checkpoint import load_checkpoint
-    from .ppo.trainer import policy_from_checkpoint
+    from .training import policy_from_checkpoint
 
     return policy_from_checkpoint(load_checkpoint(checkpoint))
 
@@ -228,8 +230,10 @@ def _render(args: argparse.Namespace) -> int:
     check_writable(Path(args.out), "out", is_dir=False)
     policy, name = None, args.scripted
     if args.checkpoint:
+        from .training import method_name
+
         policy, cfg = _policy_of(args.checkpoint)
-        name = cfg.model.core.upper()
+        name = method_name(cfg)
     map_text = None
     if args.map:
         try:

@@ -1,7 +1,8 @@
 """Training configuration: frozen dataclasses, named presets, and their command-line form.
 
-Every field of ``TrainConfig`` and of its ``ModelConfig`` is a flag of ``srmt train`` (``--lr 3e-4``,
-``--core rmt``, ``--no-reset-memory``); the text under each field is its ``--help``.
+Every field of ``TrainConfig``, of its ``ModelConfig`` and of its ``QplexConfig`` is a flag of ``srmt
+train`` (``--lr 3e-4``, ``--core rmt``, ``--no-reset-memory``, ``--num-kernel 10``); the text under each
+field is its ``--help``.
 """
 
 from __future__ import annotations
@@ -15,10 +16,13 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from .models.config import ModelConfig
+from .qplex.config import QplexConfig
 
 
 @dataclass(frozen=True)
 class TrainConfig:
+    algo: str = "ppo"
+    """ppo (any core) | qplex (value-based, srmt/qplex; the PPO-only fields below are ignored)"""
     task: str = "bottleneck"
     """bottleneck (the 16 training maps) | crowd (those corridors with 2, 4, 6 and 8 agents, see
     srmt/envs/crowd.py) | lifelong-mazes | lifelong-random (the POGEMA benchmark's training maps, restart,
@@ -74,6 +78,7 @@ class TrainConfig:
     """stop early once the training-map evaluation scored CSR 1.0 this many times in a row (0: never);
     srmt sweep applies one such rule to every run"""
     model: ModelConfig = field(default_factory=ModelConfig)
+    qplex: QplexConfig = field(default_factory=QplexConfig)
 
     def validate(self) -> None:
         """One-line errors for values no run can use."""
@@ -96,6 +101,7 @@ class TrainConfig:
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {
+            "algo": ("ppo", "qplex"),
             "task": ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random"),
             "instances": ("fresh", "fixed"),
             "lr_schedule": ("kl_adaptive", "constant", "linear"),
@@ -104,6 +110,8 @@ class TrainConfig:
         for name, valid in choices.items():
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
+        if self.algo == "qplex":
+            self.qplex.validate()
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -112,11 +120,12 @@ class TrainConfig:
     def from_dict(data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         model = ModelConfig(**data.pop("model", {}))
+        qplex = QplexConfig(**data.pop("qplex", {}))  # older checkpoints have none: the defaults
         known = {f.name for f in fields(TrainConfig)}
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"config: unknown fields {sorted(unknown)}")
-        return TrainConfig(**data, model=model)
+        return TrainConfig(**data, model=model, qplex=qplex)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
@@ -166,6 +175,22 @@ PRESETS["lifelong-mazes-authors"] = replace(
     PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000,
     model=ModelConfig(obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512),
 )  # fmt: skip
+
+
+def _qplex(reward: str) -> TrainConfig:
+    # QPLEX with PyMARL's settings (srmt/qplex/config.py defaults; RMSprop lr 5e-4, gamma 0.99, clip 10).
+    # One update: 32 environments x 64 steps = 4096 agent-steps, so the training-map evaluation every
+    # 100 updates is ~410k agent-steps apart, as for PPO in the sweep.
+    # One gradient step per 8 collected episodes, not PyMARL's one per episode: a Bottleneck episode is
+    # 512 steps (SMAC's are ~50-150), and a step on 32 of them takes about a second on a CPU core, so
+    # PyMARL's ratio would make one 2e7 run last ~8 hours. Each stored step is still replayed ~4 times.
+    return TrainConfig(algo="qplex", reward=reward, num_envs=32, rollout=64, lr=5e-4, lr_schedule="constant",
+                       gamma=0.99, max_grad_norm=10.0, log_every=10, checkpoint_every=50, eval_every=100,
+                       model=ModelConfig(core="gru"), qplex=QplexConfig(episodes_per_update=8))  # fmt: skip
+
+
+for _r in REWARD_NAMES:
+    PRESETS[f"qplex-{_r}"] = _qplex(_r)
 PRESETS["smoke"] = TrainConfig(
     task="corridor",
     reward="sparse",
@@ -182,6 +207,15 @@ PRESETS["smoke"] = TrainConfig(
     checkpoint_every=100,
     eval_every=0,
 )
+
+# QPLEX on the one-agent corridor (the tests' learning check): a small buffer and a short epsilon
+# schedule, so about 10k agent-steps suffice. (Target copies every 40 episodes instead of 200 made the
+# Q-values climb past the largest return and the policy collapse: measured, kept at PyMARL's 200.)
+PRESETS["qplex-smoke"] = replace(
+    _qplex("sparse"), task="corridor", episode_steps=6, num_envs=16, rollout=6, total_steps=16 * 6 * 100,
+    eval_every=0, log_every=20, checkpoint_every=40,
+    qplex=QplexConfig(buffer_episodes=400, batch_episodes=16, episodes_per_update=4, epsilon_anneal_steps=4000),
+)  # fmt: skip
 
 
 def preset(name: str) -> TrainConfig:
@@ -205,16 +239,21 @@ def field_docs(cls) -> dict[str, str]:
     return docs
 
 
+NESTED = {"model": ModelConfig, "qplex": QplexConfig}  # TrainConfig fields that are dataclasses of flags
+
+
 def _flag_fields():
-    """(dataclass, field) for every flag: the train fields, then the model fields."""
-    out = [(TrainConfig, f) for f in fields(TrainConfig) if f.name != "model"]
-    out += [(ModelConfig, f) for f in fields(ModelConfig)]
+    """(dataclass, field) for every flag: the train fields, then the model and QPLEX fields."""
+    out = [(TrainConfig, f) for f in fields(TrainConfig) if f.name not in NESTED]
+    for cls in NESTED.values():
+        out += [(cls, f) for f in fields(cls)]
     return out
 
 
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
-    defaults = {TrainConfig: TrainConfig(), ModelConfig: ModelConfig()}
-    docs = {TrainConfig: field_docs(TrainConfig), ModelConfig: field_docs(ModelConfig)}
+    classes = (TrainConfig, *NESTED.values())
+    defaults = {cls: cls() for cls in classes}
+    docs = {cls: field_docs(cls) for cls in classes}
     for cls, f in _flag_fields():
         default = getattr(defaults[cls], f.name)
         flag = "--" + f.name.replace("_", "-")
@@ -230,9 +269,10 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(base: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     """``base`` with every flag that was given on the command line."""
-    train, model = {}, {}
+    given: dict[type, dict] = {cls: {} for cls in (TrainConfig, *NESTED.values())}
     for cls, f in _flag_fields():
         value = getattr(args, f.name, None)
         if value is not None:
-            (train if cls is TrainConfig else model)[f.name] = value
-    return replace(base, **train, model=replace(base.model, **model))
+            given[cls][f.name] = value
+    nested = {name: replace(getattr(base, name), **given[cls]) for name, cls in NESTED.items()}
+    return replace(base, **given[TrainConfig], **nested)

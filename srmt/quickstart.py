@@ -16,7 +16,8 @@ from .eval.plots import generalisation
 from .eval.results import make_record, markdown_report, write_results
 from .eval.runner import evaluate
 from .eval.suites import suite_cases
-from .ppo.trainer import Trainer, policy_from_checkpoint
+from .ppo.trainer import Trainer
+from .training import policy_from_checkpoint
 from .viz.render import render_episode, write_episode
 
 ANIMATION_LENGTH = 50

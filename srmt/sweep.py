@@ -96,7 +96,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     from .eval.results import make_record, write_results
     from .eval.runner import evaluate
     from .eval.suites import suite_cases
-    from .ppo.trainer import Trainer, policy_from_checkpoint
+    from .training import make_trainer, policy_from_checkpoint
 
     folder = work / spec.name
     cfg = regime_config(spec, total_steps, threads)
@@ -104,7 +104,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     wall_file = folder / "sweep_wall_s.json"
     wall = json.loads(wall_file.read_text())["train_s"] if resume and wall_file.exists() else 0.0
     start = time.perf_counter()
-    trainer = Trainer(cfg, folder, resume=resume, progress=False, force=not resume)
+    trainer = make_trainer(cfg, folder, resume=resume, progress=False, force=not resume)
     try:
         last = trainer.run()
     finally:
@@ -296,8 +296,8 @@ def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: 
     per-job thread count, and the grid's time if no run stops early (an upper bound)."""
     import tempfile
 
-    from .ppo.trainer import Trainer
     from .threads import threads_per_job
+    from .training import make_trainer
 
     threads = threads_per_job(jobs)
     speeds: dict[tuple[str, str], float] = {}
@@ -309,7 +309,7 @@ def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: 
         with tempfile.TemporaryDirectory() as tmp:
             from .bench import calls_per_second
 
-            trainer = Trainer(cfg, tmp, progress=False)
+            trainer = make_trainer(cfg, tmp, progress=False)
             speeds[key] = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=1)
     seconds_total = sum(regime_config(s, total_steps).total_steps / speeds[(s.regime, s.core)] for s in specs)
     return {"speeds": {f"{r}/{c}": round(v) for (r, c), v in speeds.items()}, "hours": seconds_total / jobs / 3600}

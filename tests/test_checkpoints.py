@@ -9,7 +9,7 @@ import pytest
 from srmt.checkpoint import load_checkpoint
 from srmt.eval.runner import evaluate
 from srmt.eval.suites import suite_cases
-from srmt.ppo.trainer import policy_from_checkpoint
+from srmt.training import policy_from_checkpoint
 
 SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
 # Trained in the paper regime (SPEC 7's reference behaviours): it learns late and generalises poorly

@@ -16,7 +16,8 @@ from srmt.config import TrainConfig, preset
 from srmt.envs.tasks import corridor_train_env
 from srmt.eval.runner import evaluate_policy
 from srmt.ppo.gae import gae
-from srmt.ppo.trainer import Trainer, TrainingError, policy_from_checkpoint
+from srmt.ppo.trainer import Trainer, TrainingError
+from srmt.training import policy_from_checkpoint
 
 
 def gae_reference(rewards, values, ends, next_value, gamma, lam):

@@ -43,11 +43,12 @@ class GridEnv:
 
     ``reset(seed) -> obs, info``; ``step(actions (B, N) long) -> obs, reward, terminated, truncated,
     info``, all ``(B, N, ...)`` tensors on ``device``. Finished environments are reset inside
-    ``step`` (when ``auto_reset``); ``info["final_obs"]`` then holds their last observation and
-    ``info["episode"]`` their metrics. ``layout_fn(env_index, rng)`` draws the next instance of an
-    environment; without it each environment replays its initial layout. Each environment draws from
-    a random stream of its own, seeded by the reset seed and its global index ``env_offset + b``, so
-    that an environment's instances do not depend on how many others share its batch or process.
+    ``step`` (when ``auto_reset``); ``info["final_obs"]`` and ``info["final_pos"]`` then hold their last
+    observation and positions, and ``info["episode"]`` their metrics. ``layout_fn(env_index, rng)`` draws
+    the next instance of an environment; without it each environment replays its initial layout. Each
+    environment draws from a random stream of its own, seeded by the reset seed and its global index
+    ``env_offset + b``, so that an environment's instances do not depend on how many others share its
+    batch or process.
     """
 
     def __init__(
@@ -311,6 +312,7 @@ class GridEnv:
             info["episode"] = episode_metrics(self, done)
             if self.auto_reset:
                 info["final_obs"] = obs
+                info["final_pos"] = self.pos.clone()  # where the finished episodes ended (value learners' state)
                 obs = obs.clone()
                 self._new_episodes(done)
                 obs[done] = self.observe()[done]

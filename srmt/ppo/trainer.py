@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from .. import distributed
-from ..checkpoint import CheckpointError, list_checkpoints, load_newest_good, save_checkpoint
+from ..checkpoint import list_checkpoints, load_newest_good, save_checkpoint
 from ..config import TrainConfig
 from ..envs.tasks import make_train_env, task_radius, train_map_cases
 from ..eval.runner import evaluate
@@ -41,17 +41,6 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: cuda was asked for but torch sees no CUDA device")
     return torch.device(f"cuda:{local_rank}" if name == "cuda" and local_rank else name)
-
-
-def policy_from_checkpoint(data: dict, device: torch.device | str = "cpu") -> tuple[ActorCritic, TrainConfig]:
-    cfg = TrainConfig.from_dict(json.loads(data["config"]))
-    policy = ActorCritic(cfg.model).to(device)
-    try:
-        policy.load_state_dict(data["model"])
-    except RuntimeError as err:
-        reason = str(err).splitlines()[0]
-        raise CheckpointError(f"checkpoint: weights do not fit the model of its config: {reason}") from None
-    return policy, cfg
 
 
 class Trainer:
@@ -87,9 +76,8 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.env = make_train_env(cfg, self.device, ctx.rank, ctx.world)
         self.all_sum = functools.partial(distributed.all_sum, ctx=ctx)
-        self.policy = ActorCritic(cfg.model).to(self.device)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
         self.lr = cfg.lr
+        self._build_learner()
         self.best: tuple[float, float] = (-1.0, -1.0)
         self.solved_streak = 0  # training-map evaluations in a row with CSR 1.0 (for stop_when_solved)
         self.update = 0
@@ -98,8 +86,7 @@ class Trainer:
         if data is not None:
             self._restore(data)
         # A resumed run starts fresh episodes, from a seed of its own so they differ from the first.
-        env_seed = cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update
-        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, self.update * cfg.rollout)
+        self.worker = self._make_worker(cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update)
         agents = self.all_sum(self.env.exists.sum().float())
         self.steps_per_update = cfg.rollout * int(agents)  # over all processes
         self.total_updates = max(1, math.ceil(cfg.total_steps / self.steps_per_update))
@@ -109,6 +96,20 @@ class Trainer:
             (self.out / "config.json").write_text(cfg.to_json())
             if data is not None:
                 self.log.truncate(self.update)  # drop what was logged after the checkpoint
+
+    # ---------------------------------------------------------------------------------------------
+    # What another algorithm on the same loop replaces (see srmt/qplex/trainer.py)
+
+    def _build_learner(self) -> None:
+        """The networks and optimiser (before a checkpoint is restored into them)."""
+        self.policy = ActorCritic(self.cfg.model).to(self.device)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=self.cfg.lr, eps=1e-5)
+
+    def _make_worker(self, env_seed: int) -> RolloutWorker:
+        """What steps the environments (after a checkpoint was restored); it keeps episode statistics in
+        ``.stats`` for the log."""
+        cfg = self.cfg
+        return RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, self.update * cfg.rollout)
 
     # ---------------------------------------------------------------------------------------------
 
@@ -318,9 +319,3 @@ class Trainer:
         self.sampler.set_state(data["rng_sampler"])
         self.best = tuple(data.get("best_score", (-1.0, -1.0)))
         self.solved_streak = int(data.get("solved_streak", 0))
-
-
-def train(
-    cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
-) -> dict[str, float]:
-    return Trainer(cfg, out, resume=resume, progress=progress, force=force).run()

@@ -23,7 +23,7 @@ def memory_distances(
     are active (memory at step k was computed while acting on frame k)."""
     from ..envs.crowd import room_rows
 
-    if not getattr(policy.core, "memory", False):
+    if not getattr(getattr(policy, "core", None), "memory", False):
         raise ValueError(f"checkpoint: core {policy.cfg.core!r} has no memory to analyse (use srmt or rmt)")
     R = room_rows(agents) if agents > 2 else 2
     cos, grid, same = [], [], []

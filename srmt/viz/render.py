@@ -43,7 +43,7 @@ def render_episode(
     if policy is not None:
         act = policy_act_fn(policy, greedy, seeds)
         state = policy.initial_state(1, env.N)
-        memory_dim = policy.cfg.hidden if getattr(policy.core, "memory", False) else 0
+        memory_dim = policy.cfg.hidden if getattr(getattr(policy, "core", None), "memory", False) else 0
     else:
         act = scripted_act_fn(env, scripted or "path_following", seeds)
         state, memory_dim = torch.zeros(1, env.N, 0), 0
