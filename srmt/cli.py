@@ -307,7 +307,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
     from .config import REWARD_NAMES
 
-    cores = list(_cores(args.cores))
+    algos = items(args.algos, "algos", ("ppo", "qplex"))
+    cores = (list(_cores(args.cores)) if "ppo" in algos else []) + (["qplex"] if "qplex" in algos else [])
     rewards = items(args.rewards, "rewards", REWARD_NAMES)
     seeds = items(args.seeds, "seeds", None, int)
     regimes = items(args.regimes, "regimes", REGIMES)
@@ -431,7 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
         description=f"Regimes -- {regimes}. Every run trains to --total-steps or stops once the training-map "
         f"evaluation scored CSR 1.0 {STOP_WHEN_SOLVED} times in a row. Re-run the same command to continue.",
     )
-    sw.add_argument("--cores", default="srmt,rmt,attention,gru,empty", help="comma-separated")
+    sw.add_argument("--algos", default="ppo", help="comma-separated: ppo (with each of --cores), qplex (one run per "
+                    "reward x seed x regime, core name 'qplex')")
+    sw.add_argument("--cores", default="srmt,rmt,attention,gru,empty", help="comma-separated (PPO's cores)")
     sw.add_argument("--rewards", default="sparse,moving_negative,directional", help="comma-separated")
     sw.add_argument("--seeds", default="1,2,3", help="training seeds, comma-separated")
     sw.add_argument("--regimes", default="ours,paper", help="comma-separated: ours, paper, smoke")

@@ -6,6 +6,9 @@ Layout: ``--work`` holds the run folders (checkpoints, logs: not for git); ``--o
 worth committing: ``records/<run>.json`` (the test-suite records of each finished run, field
 ``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished) and
 ``progress.md`` (a table of the whole grid).
+
+QPLEX (``--algos qplex``) joins the grid as one more "core" named ``qplex``: its ``qplex-<reward>`` preset
+in every regime; ``paper`` fixes one instance per environment as for PPO, ``crowd`` trains on the crowds.
 """
 
 from __future__ import annotations
@@ -58,17 +61,21 @@ class RunSpec:
 def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 0) -> TrainConfig:
     """The training config of one run of the grid (``total_steps`` None: the paper's 2e7, or the
     smoke preset's own)."""
+    qplex = spec.core == "qplex"  # QPLEX runs are named by a pseudo-core; their agent network is a GRU
     if spec.regime == "smoke":
-        base = preset("smoke")
-        return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
-                       model=replace(base.model, core=spec.core))  # fmt: skip
+        base = preset("qplex-smoke" if qplex else "smoke")
+        model = base.model if qplex else replace(base.model, core=spec.core)
+        return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps, model=model)
     if spec.regime not in REGIMES:
         raise ValueError(f"regimes: unknown name {spec.regime!r}; valid: {', '.join(REGIMES)}")
-    if spec.regime == "crowd":
+    if qplex:  # one QPLEX configuration; the regime decides the task and the instances
+        base = preset(f"qplex-{spec.reward}")
+        base = replace(base, task="crowd", eval_seeds=2) if spec.regime == "crowd" else base
+    elif spec.regime == "crowd":
         base = preset(f"crowd-{spec.reward}")
     else:
         base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime == "paper" else ""))
-    model = replace(base.model, core=spec.core)
+    model = base.model if qplex else replace(base.model, core=spec.core)
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
     if spec.regime == "paper":
         cfg = replace(cfg, instances="fixed")

@@ -80,3 +80,25 @@ def test_progress_of_a_partial_sweep_keeps_the_runs_finished_before(tmp_path):
     assert "1 of 2 runs finished" in table
     rows = [line.split(" | ")[0] for line in table.splitlines() if line.startswith(("| paper-", "| ours-"))]
     assert rows == ["| paper-sparse-gru-s1", "| ours-directional-srmt-s1"]  # sparse before directional
+
+
+def test_qplex_joins_the_grid_as_a_core():
+    ours = regime_config(RunSpec("ours", "directional", "qplex", 2))
+    paper = regime_config(RunSpec("paper", "directional", "qplex", 2))
+    assert (ours.algo, ours.reward, ours.seed, ours.instances, paper.instances) == ("qplex", "directional", 2,
+                                                                                   "fresh", "fixed")  # fmt: skip
+    assert ours.total_steps == 20_000_000 and ours.stop_when_solved > 0
+    assert (
+        ours.eval_every * ours.num_envs * ours.rollout * 2
+        == regime_config(RunSpec("ours", "sparse", "srmt", 1)).eval_every * 512 * 16
+    )
+    assert RunSpec("ours", "sparse", "qplex", 1).algorithm == "QPLEX"
+
+
+def test_dry_run_with_qplex(tmp_path):
+    proc = srmt("sweep", "--algos", "ppo,qplex", "--cores", "gru", "--regimes", "smoke", "--rewards", "sparse",
+                "--seeds", "1", "--dry-run", "--out", "out", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "smoke-sparse-gru-s1" in proc.stdout and "smoke-sparse-qplex-s1" in proc.stdout
+    bad = srmt("sweep", "--algos", "mamba", "--dry-run", cwd=tmp_path)
+    assert bad.returncode != 0 and "algos: unknown mamba" in bad.stderr

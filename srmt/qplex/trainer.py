@@ -73,7 +73,9 @@ class QplexTrainer(Trainer):
                 self.update_targets()
         self.update += 1
         self.agent_steps += self.steps_per_update
-        losses = {k: v / steps for k, v in sums.items()}
+        if steps:  # an update without a gradient step logs the latest one's values
+            self.last_losses = {k: v / steps for k, v in sums.items()}
+        losses = dict(getattr(self, "last_losses", {}))
         losses.update(epsilon=q.epsilon(self.env_steps), gradient_steps=float(self.gradient_steps),
                       replay_episodes=float(self.replay.size))  # fmt: skip
         return losses
