@@ -307,8 +307,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
     from .config import REWARD_NAMES
 
-    algos = items(args.algos, "algos", ("ppo", "qplex"))
-    cores = (list(_cores(args.cores)) if "ppo" in algos else []) + (["qplex"] if "qplex" in algos else [])
+    algos = items(args.algos, "algos", ("ppo", "qplex", "mamba"))
+    cores = (list(_cores(args.cores)) if "ppo" in algos else []) + [a for a in ("qplex", "mamba") if a in algos]
     rewards = items(args.rewards, "rewards", REWARD_NAMES)
     seeds = items(args.seeds, "seeds", None, int)
     regimes = items(args.regimes, "regimes", REGIMES)
@@ -432,8 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
         description=f"Regimes -- {regimes}. Every run trains to --total-steps or stops once the training-map "
         f"evaluation scored CSR 1.0 {STOP_WHEN_SOLVED} times in a row. Re-run the same command to continue.",
     )
-    sw.add_argument("--algos", default="ppo", help="comma-separated: ppo (with each of --cores), qplex (one run per "
-                    "reward x seed x regime, core name 'qplex')")
+    sw.add_argument(
+        "--algos",
+        default="ppo",
+        help="comma-separated: ppo (with each of --cores), qplex, mamba (one "
+        "run per reward x seed x regime each, core names 'qplex' and 'mamba'; MAMBA at its small size)",
+    )
     sw.add_argument("--cores", default="srmt,rmt,attention,gru,empty", help="comma-separated (PPO's cores)")
     sw.add_argument("--rewards", default="sparse,moving_negative,directional", help="comma-separated")
     sw.add_argument("--seeds", default="1,2,3", help="training seeds, comma-separated")

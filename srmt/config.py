@@ -1,8 +1,8 @@
 """Training configuration: frozen dataclasses, named presets, and their command-line form.
 
-Every field of ``TrainConfig``, of its ``ModelConfig`` and of its ``QplexConfig`` is a flag of ``srmt
-train`` (``--lr 3e-4``, ``--core rmt``, ``--no-reset-memory``, ``--num-kernel 10``); the text under each
-field is its ``--help``.
+Every field of ``TrainConfig`` and of its ``ModelConfig``, ``QplexConfig`` and ``MambaConfig`` is a flag
+of ``srmt train`` (``--lr 3e-4``, ``--core rmt``, ``--no-reset-memory``, ``--num-kernel 10``); the text
+under each field is its ``--help``.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from .mamba.config import MambaConfig
 from .models.config import ModelConfig
 from .qplex.config import QplexConfig
 
@@ -22,7 +23,8 @@ from .qplex.config import QplexConfig
 @dataclass(frozen=True)
 class TrainConfig:
     algo: str = "ppo"
-    """ppo (any core) | qplex (value-based, srmt/qplex; the PPO-only fields below are ignored)"""
+    """ppo (any core) | qplex (value-based, srmt/qplex) | mamba (model-based, srmt/mamba); QPLEX and MAMBA
+    ignore the PPO-only fields below"""
     task: str = "bottleneck"
     """bottleneck (the 16 training maps) | crowd (those corridors with 2, 4, 6 and 8 agents, see
     srmt/envs/crowd.py) | lifelong-mazes | lifelong-random (the POGEMA benchmark's training maps, restart,
@@ -79,6 +81,7 @@ class TrainConfig:
     srmt sweep applies one such rule to every run"""
     model: ModelConfig = field(default_factory=ModelConfig)
     qplex: QplexConfig = field(default_factory=QplexConfig)
+    mamba: MambaConfig = field(default_factory=MambaConfig)
 
     def validate(self) -> None:
         """One-line errors for values no run can use."""
@@ -101,7 +104,7 @@ class TrainConfig:
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {
-            "algo": ("ppo", "qplex"),
+            "algo": ("ppo", "qplex", "mamba"),
             "task": ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random"),
             "instances": ("fresh", "fixed"),
             "lr_schedule": ("kl_adaptive", "constant", "linear"),
@@ -112,6 +115,8 @@ class TrainConfig:
                 raise ValueError(f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
         if self.algo == "qplex":
             self.qplex.validate()
+        if self.algo == "mamba":
+            self.mamba.validate()
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -119,13 +124,12 @@ class TrainConfig:
     @staticmethod
     def from_dict(data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
-        model = ModelConfig(**data.pop("model", {}))
-        qplex = QplexConfig(**data.pop("qplex", {}))  # older checkpoints have none: the defaults
+        nested = {name: cls(**data.pop(name, {})) for name, cls in NESTED.items()}  # older configs lack some
         known = {f.name for f in fields(TrainConfig)}
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"config: unknown fields {sorted(unknown)}")
-        return TrainConfig(**data, model=model, qplex=qplex)
+        return TrainConfig(**data, **nested)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
@@ -154,6 +158,8 @@ def _fast(reward: str) -> TrainConfig:
     )
 
 
+# TrainConfig fields that are dataclasses of flags
+NESTED = {"model": ModelConfig, "qplex": QplexConfig, "mamba": MambaConfig}
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")
 PRESETS: dict[str, TrainConfig] = {}
 for _r in REWARD_NAMES:
@@ -218,6 +224,32 @@ PRESETS["qplex-smoke"] = replace(
 )  # fmt: skip
 
 
+def _mamba(reward: str, small: bool) -> TrainConfig:
+    # MAMBA with the authors' SMAC-optimal settings (srmt/mamba/config.py), 8 environments x 64 steps
+    # per update; "-small" is a CPU-sized model and update schedule (see MAMBA_SMALL).
+    cfg = TrainConfig(algo="mamba", reward=reward, num_envs=8, rollout=64, gamma=0.99, lr_schedule="constant",
+                      log_every=20, checkpoint_every=100, eval_every=400)  # fmt: skip
+    return replace(cfg, num_envs=32, eval_every=100, mamba=MAMBA_SMALL) if small else cfg
+
+
+# A MAMBA that fits a CPU core: widths 64, 8 x 8 categoricals, one attention layer; one training round
+# (8 world-model updates, 1 actor-critic update of 2 PPO epochs) per 4 collected episodes.
+MAMBA_SMALL = MambaConfig(mamba_hidden=64, deterministic=64, categoricals=8, classes=8, attention_layers=1,
+                          attention_heads=4, model_epochs=8, agent_epochs=1, ppo_epochs=2,
+                          episodes_per_round=4.0)  # fmt: skip
+for _r in REWARD_NAMES:
+    PRESETS[f"mamba-{_r}"] = _mamba(_r, small=False)
+    PRESETS[f"mamba-small-{_r}"] = _mamba(_r, small=True)
+PRESETS["mamba-smoke"] = replace(
+    PRESETS["mamba-small-sparse"], task="corridor", episode_steps=6, num_envs=16, rollout=6, total_steps=16 * 6 * 100,
+    eval_every=0, log_every=20, checkpoint_every=40,
+    mamba=replace(MAMBA_SMALL, min_buffer=200, episodes_per_round=8.0, seq_length=6, batch_seqs=16, model_epochs=4,
+                  entropy=0.01),
+)  # fmt: skip
+# (mamba-smoke's entropy bonus is 10x the authors': at 1e-3 the actor collapsed onto "stay" before the
+# world model had learned the rare arrival reward, measured on the corridor.)
+
+
 def preset(name: str) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"preset: unknown name {name!r}; valid: {', '.join(PRESETS)}")
@@ -237,9 +269,6 @@ def field_docs(cls) -> dict[str, str]:
         if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
             docs[node.target.id] = " ".join(str(nxt.value.value).split())
     return docs
-
-
-NESTED = {"model": ModelConfig, "qplex": QplexConfig}  # TrainConfig fields that are dataclasses of flags
 
 
 def _flag_fields():

@@ -7,8 +7,10 @@ worth committing: ``records/<run>.json`` (the test-suite records of each finishe
 ``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished) and
 ``progress.md`` (a table of the whole grid).
 
-QPLEX (``--algos qplex``) joins the grid as one more "core" named ``qplex``: its ``qplex-<reward>`` preset
-in every regime; ``paper`` fixes one instance per environment as for PPO, ``crowd`` trains on the crowds.
+The external baselines (``--algos qplex,mamba``) join the grid as one more "core" each, named ``qplex``
+and ``mamba``: their ``qplex-<reward>`` and ``mamba-small-<reward>`` presets in every regime (the full-size
+MAMBA is a GPU configuration); ``paper`` fixes one instance per environment as for PPO, ``crowd`` trains
+on the crowds.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ REGIME_DOCS = {
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
+# pseudo-core -> (preset of a reward, smoke preset) of the algorithms that are not PPO
+BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small-{}", "mamba-smoke")}
 # The early-stopping rule, the same for every run: stop once the training-map evaluation (sampled,
 # 16 maps x 4 seeds) scored CSR 1.0 five times in a row, evaluations being about 410k agent-steps
 # apart (50 updates of 8192 in ours, 25 of 16384 in paper): 2M agent-steps of a solved task.
@@ -61,21 +65,21 @@ class RunSpec:
 def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 0) -> TrainConfig:
     """The training config of one run of the grid (``total_steps`` None: the paper's 2e7, or the
     smoke preset's own)."""
-    qplex = spec.core == "qplex"  # QPLEX runs are named by a pseudo-core; their agent network is a GRU
+    baseline = BASELINE_PRESETS.get(spec.core)  # QPLEX and MAMBA runs are named by a pseudo-core
     if spec.regime == "smoke":
-        base = preset("qplex-smoke" if qplex else "smoke")
-        model = base.model if qplex else replace(base.model, core=spec.core)
+        base = preset(baseline[1] if baseline else "smoke")
+        model = base.model if baseline else replace(base.model, core=spec.core)
         return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps, model=model)
     if spec.regime not in REGIMES:
         raise ValueError(f"regimes: unknown name {spec.regime!r}; valid: {', '.join(REGIMES)}")
-    if qplex:  # one QPLEX configuration; the regime decides the task and the instances
-        base = preset(f"qplex-{spec.reward}")
+    if baseline:  # one configuration of the baseline; the regime decides the task and the instances
+        base = preset(baseline[0].format(spec.reward))
         base = replace(base, task="crowd", eval_seeds=2) if spec.regime == "crowd" else base
     elif spec.regime == "crowd":
         base = preset(f"crowd-{spec.reward}")
     else:
         base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime == "paper" else ""))
-    model = base.model if qplex else replace(base.model, core=spec.core)
+    model = base.model if baseline else replace(base.model, core=spec.core)
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
     if spec.regime == "paper":
         cfg = replace(cfg, instances="fixed")

@@ -1,4 +1,4 @@
-"""The algorithms behind ``srmt train``: PPO (the default, with any core) and QPLEX, chosen by
+"""The algorithms behind ``srmt train``: PPO (the default, with any core), QPLEX and MAMBA, chosen by
 ``TrainConfig.algo``. One place builds a trainer or a checkpoint's acting network for either, so that
 ``srmt eval/report/plot/render`` and the sweep take every checkpoint alike."""
 
@@ -13,12 +13,12 @@ from torch import nn
 from .checkpoint import CheckpointError
 from .config import TrainConfig
 
-ALGOS = ("ppo", "qplex")
+ALGOS = ("ppo", "qplex", "mamba")
 
 
 def method_name(cfg: TrainConfig) -> str:
     """The method's name in records and tables: QPLEX, or the PPO policy's core (SRMT, RMT, ...)."""
-    return "QPLEX" if cfg.algo == "qplex" else cfg.model.core.upper()
+    return cfg.algo.upper() if cfg.algo != "ppo" else cfg.model.core.upper()
 
 
 def build_policy(cfg: TrainConfig) -> nn.Module:
@@ -27,6 +27,10 @@ def build_policy(cfg: TrainConfig) -> nn.Module:
         from .qplex.agent import QAgent
 
         return QAgent(cfg.model, cfg.qplex.rnn_hidden)
+    if cfg.algo == "mamba":
+        from .mamba.agent import MambaAgent
+
+        return MambaAgent(cfg.model, cfg.mamba)
     from .models.policy import ActorCritic
 
     return ActorCritic(cfg.model)
@@ -46,6 +50,8 @@ def policy_from_checkpoint(data: dict, device: torch.device | str = "cpu") -> tu
 def make_trainer(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False):
     if cfg.algo == "qplex":
         from .qplex.trainer import QplexTrainer as Trainer
+    elif cfg.algo == "mamba":
+        from .mamba.trainer import MambaTrainer as Trainer
     else:
         from .ppo.trainer import Trainer
     return Trainer(cfg, out, resume=resume, progress=progress, force=force)

@@ -96,9 +96,10 @@ def test_qplex_joins_the_grid_as_a_core():
 
 
 def test_dry_run_with_qplex(tmp_path):
-    proc = srmt("sweep", "--algos", "ppo,qplex", "--cores", "gru", "--regimes", "smoke", "--rewards", "sparse",
+    proc = srmt("sweep", "--algos", "ppo,qplex,mamba", "--cores", "gru", "--regimes", "smoke", "--rewards", "sparse",
                 "--seeds", "1", "--dry-run", "--out", "out", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert "smoke-sparse-gru-s1" in proc.stdout and "smoke-sparse-qplex-s1" in proc.stdout
-    bad = srmt("sweep", "--algos", "mamba", "--dry-run", cwd=tmp_path)
-    assert bad.returncode != 0 and "algos: unknown mamba" in bad.stderr
+    for name in ("smoke-sparse-gru-s1", "smoke-sparse-qplex-s1", "smoke-sparse-mamba-s1"):
+        assert name in proc.stdout
+    bad = srmt("sweep", "--algos", "dreamer", "--dry-run", cwd=tmp_path)
+    assert bad.returncode != 0 and "algos: unknown dreamer" in bad.stderr

@@ -24,7 +24,7 @@ def memory_distances(
     from ..envs.crowd import room_rows
 
     if not getattr(getattr(policy, "core", None), "memory", False):
-        raise ValueError(f"checkpoint: core {policy.cfg.core!r} has no memory to analyse (use srmt or rmt)")
+        raise ValueError("checkpoint: this policy has no memory tokens to analyse (use an srmt or rmt checkpoint)")
     R = room_rows(agents) if agents > 2 else 2
     cos, grid, same = [], [], []
     i, j = np.triu_indices(agents, 1)

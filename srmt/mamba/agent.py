@@ -1,0 +1,74 @@
+"""The acting MAMBA agent: world model, actor and critic in one module (what a checkpoint's "model"
+holds). Acting filters the observation through the world model's posterior, which attends over all
+agents of the environment: MAMBA's agents communicate at execution time.
+
+It acts like ``ActorCritic`` (``initial_state``, ``act``), so evaluation, rendering and the test suites
+take it unchanged. The recurrent state per agent is [h, z, last action one-hot, was on the board].
+At evaluation the posterior's most likely class stands for its sample, so that an episode depends only
+on the action noise that evaluation fixes per episode; actions are sampled from the actor as the
+authors execute (``greedy`` takes the most likely).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ..models.config import ModelConfig
+from ..models.policy import NUM_ACTIONS, ActOutput
+from .config import MambaConfig
+from .networks import Actor, Critic, WorldModel, sample_categoricals
+
+
+class MambaAgent(nn.Module):
+    def __init__(self, model_cfg: ModelConfig, cfg: MambaConfig):
+        super().__init__()
+        window = 2 * model_cfg.obs_radius + 1
+        self.cfg, self.model_cfg = cfg, model_cfg
+        self.obs_dim = model_cfg.obs_channels * window * window
+        self.model = WorldModel(self.obs_dim, cfg)
+        self.actor = Actor(cfg)
+        self.critic = Critic(cfg)
+
+    @property
+    def state_dim(self) -> int:
+        return self.cfg.deterministic + self.cfg.stoch + NUM_ACTIONS + 1
+
+    def initial_state(self, B: int, N: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        return torch.zeros(B, N, self.state_dim, device=device)
+
+    def unpack(self, state: torch.Tensor):
+        """state (B, N, state_dim) -> h, z, last action one-hot, was-alive (bool)"""
+        h, z, action, alive = state.split([self.cfg.deterministic, self.cfg.stoch, NUM_ACTIONS, 1], -1)
+        return h, z, action, alive[..., 0] > 0.5
+
+    @staticmethod
+    def pack(h: torch.Tensor, z: torch.Tensor, action: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
+        return torch.cat([h, z, F.one_hot(action, NUM_ACTIONS).to(h.dtype), alive.to(h.dtype)[..., None]], -1)
+
+    def observe(self, obs: torch.Tensor, state: torch.Tensor, reset: torch.Tensor, active: torch.Tensor,
+                generator: torch.Generator | None = None, mode: bool = False):  # fmt: skip
+        """One filtering step: obs (B, N, C, S, S), the state before it, reset (B, N) (a new episode:
+        zero state), who is on the board now (B, N) -> feature [z, h] (B, N, F), h, z."""
+        h, z, action, alive = self.unpack(state * (~reset)[..., None])
+        alive = torch.where(reset, active, alive)  # at an episode's start the zero state stands for everyone
+        h = self.model.transition(h, z, action, alive)
+        embed = self.model.encoder(obs.flatten(2).float())
+        z = sample_categoricals(self.model.posterior(h, embed), generator, mode)
+        return torch.cat([z, h], -1), h, z
+
+    @torch.no_grad()
+    def act(self, obs, state, reset, active, greedy: bool = False, generator=None, gumbel=None) -> ActOutput:
+        feature, h, z = self.observe(obs, state, reset, active, mode=True)
+        log_probs = torch.log_softmax(self.actor(feature), -1)  # (B, N, 5)
+        if greedy:
+            action = log_probs.argmax(-1)
+        elif gumbel is not None:
+            action = (log_probs + gumbel).argmax(-1)
+        else:
+            B, N, A = log_probs.shape
+            action = torch.multinomial(log_probs.exp().reshape(B * N, A), 1, generator=generator).reshape(B, N)
+        value = self.critic(feature, active)
+        log_prob = log_probs.gather(-1, action[..., None]).squeeze(-1)
+        return ActOutput(action, log_prob, value, self.pack(h, z, action, active))

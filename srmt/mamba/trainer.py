@@ -1,0 +1,311 @@
+"""The MAMBA learner on the PPO trainer's loop (run folder, logs, checkpoints, training-map
+evaluations, signals and early stopping are shared; see ``Trainer.run``).
+
+One ``update``: every environment steps ``rollout`` times, sampling the posterior and the actor; the
+steps go to the replay. Then, once ``min_buffer`` environment steps are stored, one training round per
+``episodes_per_round`` finished episodes (the authors: a round after every episode), each round
+``model_epochs`` world-model updates and ``agent_epochs`` actor-critic updates, every update on
+``batch_seqs`` sequences of ``seq_length`` steps:
+
+- world model: KL (balanced) + observation + reward + discount + action ("info") losses, weights 1;
+- actor-critic: from every posterior state of the batch, ``horizon`` imagined steps of all agents
+  jointly; the team reward and discount are the agents' means; lambda-returns from a target critic;
+  PPO on the imagined data (``ppo_epochs`` over minibatches of ``ppo_minibatch`` agent-steps,
+  normalised advantages, decaying entropy bonus); the critic regresses the returns; the target critic
+  is copied after every minibatch. Adam everywhere, gradients clipped at 100.
+
+Differences from the authors' loop: many environments are collected at once (the budget counts
+agent-steps, as for PPO); a time limit is not a terminal state (the discount target is 0 only where an
+agent reached its goal); sequences start from the zero state. A resumed run starts with an empty replay.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch.nn import functional as F
+
+from ..envs.grid import GridEnv
+from ..models.policy import NUM_ACTIONS
+from ..ppo.rollout import EpisodeStats
+from ..ppo.trainer import Trainer, TrainingError
+from ..threads import adapt_threads
+from .agent import MambaAgent
+from .networks import balanced_kl, sample_categoricals
+from .replay import SequenceReplay
+
+GRAD_CLIP = 100.0
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    mask = mask.to(x.dtype)
+    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def lambda_returns(reward: torch.Tensor, discount: torch.Tensor, value: torch.Tensor, gamma: float, lam: float):
+    """reward, discount (H, ...), value (H+1, ...) -> returns (H, ...):
+    R_k = r_k + gamma d_k ((1 - lam) V_{k+1} + lam R_{k+1}), R_H = V_H."""
+    out, last = [], value[-1]
+    for k in reversed(range(reward.shape[0])):
+        last = reward[k] + gamma * discount[k] * ((1.0 - lam) * value[k + 1] + lam * last)
+        out.append(last)
+    return torch.stack(out[::-1])
+
+
+class MambaCollector:
+    """Steps the environments with the agent (posterior and actor sampled) and stores every step."""
+
+    def __init__(self, env: GridEnv, agent: MambaAgent, replay: SequenceReplay, seed: int, sample_seed: int):
+        self.env, self.agent, self.replay = env, agent, replay
+        self.generator = torch.Generator(device=env.device).manual_seed(sample_seed)
+        self.obs, info = env.reset(seed=seed)
+        self.active = info["active"].clone()
+        self.state = agent.initial_state(env.B, env.N, env.device)
+        self.reset = env.exists.clone()
+        self.first = torch.ones(env.B, dtype=torch.bool, device=env.device)
+        self.returns = torch.zeros(env.B, device=env.device)
+        self.stats = EpisodeStats(env.device)
+
+    @torch.inference_mode()
+    def collect(self, steps: int) -> int:
+        env, agent, finished = self.env, self.agent, 0
+        for _ in range(steps):
+            feature, h, z = agent.observe(self.obs, self.state, self.reset, self.active, self.generator)
+            probs = torch.softmax(agent.actor(feature), -1)
+            action = torch.multinomial(probs.reshape(-1, NUM_ACTIONS), 1, generator=self.generator).reshape(
+                env.B, env.N
+            )
+            was_active = self.active
+            next_obs, r, terminated, _, info = env.step(action)
+            r = r * was_active
+            self.replay.add(self.obs.flatten(2), action, r, terminated & was_active, was_active, self.first)
+            self.returns += r.sum(1) / env.exists.sum(1)
+            done = info["done"]
+            if "episode" in info:
+                ids = info["episode"]["env_ids"]
+                self.stats.add(info["episode"], self.returns[ids])
+                self.returns[ids] = 0.0
+                finished += len(ids)
+            self.state = agent.pack(h, z, action, was_active)
+            self.obs, self.active = next_obs, info["active"].clone()
+            self.first = done.clone()
+            self.reset = done[:, None] & env.exists
+        return finished
+
+
+class MambaTrainer(Trainer):
+    def _build_learner(self) -> None:
+        cfg, m, env = self.cfg, self.cfg.mamba, self.env
+        if self.ctx.world > 1:
+            raise ValueError("algo: mamba trains in one process; torchrun is for PPO")
+        self.policy = MambaAgent(cfg.model, m).to(self.device)
+        self.target_critic = copy.deepcopy(self.policy.critic)
+        for p in self.target_critic.parameters():
+            p.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.policy.model.parameters(), lr=m.model_lr)  # the world model's
+        self.actor_optimizer = torch.optim.Adam(self.policy.actor.parameters(), lr=m.actor_lr, weight_decay=1e-5)
+        self.critic_optimizer = torch.optim.Adam(self.policy.critic.parameters(), lr=m.critic_lr)
+        self.lr = m.model_lr
+        self.replay = SequenceReplay(m.capacity, env.B, env.N, self.policy.obs_dim, self.device)
+        self.episodes, self.rounds, self.credited, self.entropy = 0, 0, 0, m.entropy
+
+    def _make_worker(self, env_seed: int) -> MambaCollector:
+        return MambaCollector(self.env, self.policy, self.replay, env_seed, self.cfg.seed * 7919 + self.update)
+
+    def update_once(self) -> dict[str, float]:
+        cfg, m = self.cfg, self.cfg.mamba
+        adapt_threads()
+        self.episodes += self.worker.collect(cfg.rollout)
+        due = int(self.episodes / m.episodes_per_round) - self.credited
+        self.credited += due
+        ready = self.replay.env_steps >= m.min_buffer and self.replay.size >= m.seq_length
+        sums: dict[str, float] = {}
+        counts: dict[str, int] = {}
+
+        def add(values: dict[str, float]) -> None:
+            for k, v in values.items():
+                sums[k], counts[k] = sums.get(k, 0.0) + v, counts.get(k, 0) + 1
+
+        for _ in range(due if ready else 0):
+            for _ in range(m.model_epochs):
+                add(self._model_step())
+            for _ in range(m.agent_epochs):
+                add(self._agent_step())
+            self.rounds += 1
+        self.update += 1
+        self.agent_steps += self.steps_per_update
+        if sums:  # an update without training logs the latest round's values
+            self.last_losses = {k: v / counts[k] for k, v in sums.items()}
+        losses = dict(getattr(self, "last_losses", {}))
+        losses.update(
+            rounds=float(self.rounds), replay_env_steps=float(self.replay.env_steps), entropy_coef=self.entropy
+        )
+        return losses
+
+    # ---------------------------------------------------------------------------------------------
+    # World model
+
+    def filter(self, seq: dict[str, torch.Tensor], sample: bool = True):
+        """The posterior states of replayed sequences: h, z, prior and posterior logits, each (L, B, N, ...),
+        and ``after`` (L, B, N, D): h after each step's action, without an episode reset (what reward and
+        discount are predicted from: MAMBA predicts them after the next transition)."""
+        model, cfg = self.policy.model, self.cfg.mamba
+        obs, action, alive, first = seq["obs"], seq["action"], seq["alive"], seq["first"]
+        L, B, N = alive.shape
+        zeros_h = torch.zeros(B, N, cfg.deterministic, device=obs.device)
+        zeros_z = torch.zeros(B, N, cfg.stoch, device=obs.device)
+        zeros_a = torch.zeros(B, N, NUM_ACTIONS, device=obs.device)
+        embed = model.encoder(obs)  # (L, B, N, H)
+        hs, zs, posts, priors, after = [], [], [], [], []
+        h = model.transition(zeros_h, zeros_z, zeros_a, alive[0])  # every sequence starts from the zero state
+        z = zeros_z
+        for t in range(L):
+            if t > 0:
+                h = model.transition(h, z, F.one_hot(action[t - 1], NUM_ACTIONS).float(), alive[t - 1])
+                after.append(h)
+                ids = first[t].nonzero().squeeze(1)
+                if len(ids):  # a new episode begins in these sequences: its own zero state
+                    h = h.clone()
+                    h[ids] = model.transition(zeros_h[ids], zeros_z[ids], zeros_a[ids], alive[t][ids])
+            post = model.posterior(h, embed[t])
+            z = sample_categoricals(post, self.sampler if sample else None, mode=not sample)
+            hs.append(h), zs.append(z), posts.append(post), priors.append(model.prior(h))
+        after.append(model.transition(h, z, F.one_hot(action[L - 1], NUM_ACTIONS).float(), alive[L - 1]))
+        stack = torch.stack
+        return stack(hs), stack(zs), stack(priors), stack(posts), stack(after)
+
+    def model_loss(self, seq: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        model, m = self.policy.model, self.cfg.mamba
+        h, z, prior, post, after = self.filter(seq)
+        alive, first = seq["alive"], seq["first"]
+        feature = torch.cat([z, h], -1)
+        hidden = model.decoder_hidden(feature)
+        recon = masked_mean(F.smooth_l1_loss(model.decoder_out(hidden), seq["obs"], reduction="none").mean(-1), alive)
+        # the action that led to each state (none at a sequence's or an episode's first step)
+        led = alive[:-1] & ~first[1:, :, None]
+        info = masked_mean(F.cross_entropy(model.action_head(hidden[1:]).flatten(0, 2), seq["action"][:-1].flatten(),
+                                           reduction="none").reshape(led.shape), led)  # fmt: skip
+        kl = masked_mean(balanced_kl(post, prior, m.kl_balance), alive)
+        next_feature = torch.cat([z, after], -1)
+        predicted_reward = model.reward_head(next_feature).squeeze(-1)
+        reward = masked_mean(F.smooth_l1_loss(predicted_reward, seq["reward"], reduction="none"), alive)
+        continues = model.discount_head(next_feature).squeeze(-1)  # logits of "the agent's episode goes on"
+        bce = F.binary_cross_entropy_with_logits(continues, (~seq["done"]).float(), reduction="none")
+        discount = masked_mean(bce, alive)
+        total = kl + recon + info + reward + discount
+        parts = {"model_kl": kl, "model_recon": recon, "model_info": info, "model_reward": reward,
+                 "model_discount": discount}  # fmt: skip
+        return total, {k: float(v.detach()) for k, v in parts.items()}
+
+    def _model_step(self) -> dict[str, float]:
+        m = self.cfg.mamba
+        loss, logged = self.model_loss(self.replay.sample(m.batch_seqs, m.seq_length, self.sampler))
+        self._step(self.optimizer, self.policy.model.parameters(), loss, "the world-model loss")
+        return logged
+
+    def _step(self, optimizer, params, loss: torch.Tensor, what: str) -> None:
+        if not torch.isfinite(loss):
+            raise TrainingError(self._nonfinite(what))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(list(params), GRAD_CLIP)
+        optimizer.step()
+
+    # ---------------------------------------------------------------------------------------------
+    # Behaviour, learned in imagination
+
+    @torch.no_grad()
+    def imagine(self, seq: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``horizon`` joint imagined steps from every posterior state of ``seq``: features (H+1, M, N, F),
+        actions and their log-probabilities (H, M, N), team reward and discount (H, M), alive (M, N)."""
+        model, actor, m = self.policy.model, self.policy.actor, self.cfg.mamba
+        h, z, _, _, _ = self.filter(seq)
+        alive = seq["alive"].flatten(0, 1)  # (M, N), M = L * B imagined worlds
+        keep = alive.any(1)
+        h, z, alive = h.flatten(0, 1)[keep], z.flatten(0, 1)[keep], alive[keep]
+        features, actions, log_probs, rewards, discounts = [torch.cat([z, h], -1)], [], [], [], []
+        for _ in range(m.horizon):
+            logits = actor(features[-1])
+            probs = torch.softmax(logits, -1)
+            action = torch.multinomial(probs.reshape(-1, NUM_ACTIONS), 1, generator=self.sampler).reshape(alive.shape)
+            log_probs.append(torch.log_softmax(logits, -1).gather(-1, action[..., None]).squeeze(-1))
+            h = model.transition(h, z, F.one_hot(action, NUM_ACTIONS).float(), alive)
+            after = torch.cat([z, h], -1)
+            weight = alive.float() / alive.sum(1, keepdim=True)  # the team's: the mean over agents on the board
+            rewards.append((model.reward_head(after).squeeze(-1) * weight).sum(1))
+            discounts.append((torch.sigmoid(model.discount_head(after).squeeze(-1)) * weight).sum(1))
+            z = sample_categoricals(model.prior(h), self.sampler)
+            actions.append(action)
+            features.append(torch.cat([z, h], -1))
+        stack = torch.stack
+        return {"feature": stack(features), "action": stack(actions), "log_prob": stack(log_probs),
+                "reward": stack(rewards), "discount": stack(discounts), "alive": alive}  # fmt: skip
+
+    def _agent_step(self) -> dict[str, float]:
+        m, gamma = self.cfg.mamba, self.cfg.gamma
+        actor, critic = self.policy.actor, self.policy.critic
+        im = self.imagine(self.replay.sample(m.batch_seqs, m.seq_length, self.sampler))
+        H1, M, N, Fe = im["feature"].shape
+        alive = im["alive"]
+        with torch.no_grad():
+            target_value = self.target_critic(im["feature"].flatten(0, 1), alive.repeat(H1, 1)).reshape(H1, M, N)
+            returns = lambda_returns(im["reward"][..., None], im["discount"][..., None], target_value, gamma, m.lam)
+            value = critic(im["feature"][:-1].flatten(0, 1), alive.repeat(H1 - 1, 1)).reshape(H1 - 1, M, N)
+            advantage = returns - value
+            mask = alive.expand(H1 - 1, M, N)
+            mean = masked_mean(advantage, mask)
+            std = masked_mean((advantage - mean) ** 2, mask).sqrt()
+            advantage = (advantage - mean) / (std + 1e-8)
+        # samples: (imagined step, world) pairs, each with all its agents (the critic attends over them)
+        feature, action = im["feature"][:-1].flatten(0, 1), im["action"].flatten(0, 1)
+        old_log_prob, adv, ret = im["log_prob"].flatten(0, 1), advantage.flatten(0, 1), returns.flatten(0, 1)
+        sample_alive = alive.repeat(H1 - 1, 1)
+        per_batch = max(1, m.ppo_minibatch // N)
+        sums = {"actor_loss": 0.0, "critic_loss": 0.0, "actor_entropy": 0.0}
+        n = 0
+        for _ in range(m.ppo_epochs):
+            order = torch.randperm(feature.shape[0], generator=self.sampler)
+            for ids in order.split(per_batch):
+                ids = ids.to(feature.device)
+                a_mask = sample_alive[ids]
+                log_probs = torch.log_softmax(actor(feature[ids]), -1)
+                new = log_probs.gather(-1, action[ids][..., None]).squeeze(-1)
+                ratio = torch.exp(new - old_log_prob[ids])
+                surrogate = torch.min(ratio * adv[ids], ratio.clamp(1 - 0.2, 1 + 0.2) * adv[ids])
+                entropy = -(log_probs.exp() * log_probs).sum(-1)
+                actor_loss = -masked_mean(surrogate + self.entropy * entropy, a_mask)
+                self._step(self.actor_optimizer, actor.parameters(), actor_loss, "the actor loss")
+                critic_loss = 0.5 * masked_mean((critic(feature[ids], a_mask) - ret[ids]) ** 2, a_mask)
+                self._step(self.critic_optimizer, critic.parameters(), critic_loss, "the critic loss")
+                self.target_critic.load_state_dict(critic.state_dict())  # MAMBA: target refreshed every minibatch
+                self.entropy *= m.entropy_decay
+                sums["actor_loss"] += float(actor_loss.detach())
+                sums["critic_loss"] += float(critic_loss.detach())
+                sums["actor_entropy"] += float(masked_mean(entropy.detach(), a_mask))
+                n += 1
+        sums = {k: v / n for k, v in sums.items()}
+        sums["imagined_return"] = float(masked_mean(returns, alive.expand_as(returns)))
+        return sums
+
+    # ---------------------------------------------------------------------------------------------
+    # Checkpoints: the base payload (agent as "model", world-model optimiser, counters, RNG) and the rest
+
+    def _payload(self) -> dict:
+        payload = super()._payload()
+        payload.update(
+            actor_optimizer=self.actor_optimizer.state_dict(),
+            critic_optimizer=self.critic_optimizer.state_dict(),
+            target_critic=self.target_critic.state_dict(),
+            mamba_counters=torch.tensor([self.episodes, self.rounds, self.credited]),
+            mamba_entropy=self.entropy,
+        )
+        return payload
+
+    def _restore(self, data: dict) -> None:
+        super()._restore(data)
+        self.actor_optimizer.load_state_dict(data["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(data["critic_optimizer"])
+        self.target_critic.load_state_dict(data["target_critic"])
+        self.episodes, self.rounds, self.credited = (int(v) for v in data["mamba_counters"])
+        self.entropy = float(data["mamba_entropy"])

@@ -1,0 +1,165 @@
+"""MAMBA: straight-through sampling, KL balancing, agent masks, imagination, the replay, the world
+model fitting a fixed batch, checkpoints and resume, the CLI, and (slow) learning the corridor."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+import torch
+
+from srmt.checkpoint import load_checkpoint
+from srmt.config import preset
+from srmt.mamba.agent import MambaAgent
+from srmt.mamba.config import MambaConfig
+from srmt.mamba.networks import AgentAttention, balanced_kl, sample_categoricals
+from srmt.mamba.replay import SequenceReplay
+from srmt.training import make_trainer, policy_from_checkpoint
+
+TINY = MambaConfig(mamba_hidden=16, deterministic=16, categoricals=4, classes=3, attention_layers=1, attention_heads=2,
+                   seq_length=5, batch_seqs=6, horizon=4, min_buffer=10, model_epochs=1, agent_epochs=1,
+                   ppo_minibatch=50, capacity=2000)  # fmt: skip
+
+
+def test_straight_through_samples_are_one_hot_with_gradients():
+    logits = torch.randn(7, 4, 3, requires_grad=True)
+    z = sample_categoricals(logits, torch.Generator().manual_seed(0))
+    assert z.shape == (7, 12)
+    per = z.detach().reshape(7, 4, 3)
+    torch.testing.assert_close(per, per.round(), rtol=0, atol=1e-6)  # one-hot up to rounding of p - sg(p)
+    assert bool((per.round().sum(-1) == 1).all())
+    (z * torch.randn(7, 12)).sum().backward()
+    assert logits.grad is not None and float(logits.grad.abs().sum()) > 0
+    mode = sample_categoricals(logits.detach(), mode=True).reshape(7, 4, 3)
+    assert bool((mode.argmax(-1) == logits.detach().argmax(-1)).all())
+
+
+def test_kl_balancing_matches_a_hand_computation():
+    post = torch.tensor([[[0.0, 1.0], [2.0, -1.0]]], requires_grad=True)  # 1 sample, 2 categoricals, 2 classes
+    prior = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]], requires_grad=True)
+
+    def kl(p, q):  # by hand, categorical by categorical
+        out = []
+        for k in range(2):
+            pp, qq = torch.softmax(p[0, k], -1), torch.softmax(q[0, k], -1)
+            out.append(sum(pp[c] * (torch.log(pp[c]) - torch.log(qq[c])) for c in range(2)))
+        return (out[0] + out[1]) / 2  # averaged over the categoricals
+
+    value = balanced_kl(post, prior, 0.8)
+    torch.testing.assert_close(value, kl(post, prior).reshape(1))
+    value.sum().backward()
+    g_post, g_prior = post.grad.clone(), prior.grad.clone()
+    post.grad, prior.grad = None, None
+    kl(post, prior).backward()
+    torch.testing.assert_close(g_prior, 0.8 * prior.grad)  # the prior learns with weight 0.8 ...
+    torch.testing.assert_close(g_post, 0.2 * post.grad)  # ... the posterior with 0.2
+
+
+def test_agents_off_the_board_are_not_attended_to():
+    torch.manual_seed(0)
+    att = AgentAttention(8, 2, 2, dropout=0.0).eval()
+    x = torch.randn(3, 4, 8)
+    alive = torch.tensor([[True, True, False, True]] * 3)
+    y = att(x, alive)
+    x2 = x.clone()
+    x2[:, 2] += 5.0
+    torch.testing.assert_close(att(x2, alive)[:, [0, 1, 3]], y[:, [0, 1, 3]])
+
+
+def test_replay_sequences_never_cross_the_write_head():
+    replay = SequenceReplay(capacity_steps=20, envs=2, agents=1, obs_dim=3)  # 10 rows
+    for t in range(14):  # rows 0..3 overwritten by steps 10..13
+        flags = torch.zeros(2, 1, dtype=torch.bool)
+        replay.add(torch.full((2, 1, 3), t), torch.zeros(2, 1), torch.full((2, 1), float(t)), flags, ~flags,
+                   torch.tensor([t % 5 == 0, False]))  # fmt: skip
+    seq = replay.sample(200, 4, torch.Generator().manual_seed(1))
+    steps = seq["reward"][:, :, 0]  # (4, 200): the step number of each row
+    assert bool((steps[1:] - steps[:-1] == 1).all())  # consecutive, oldest first, across the ring's end
+    assert int(steps.min()) >= 4 and int(steps.max()) <= 13
+    assert bool(seq["first"][0].all())
+
+
+def _bottleneck_trainer(tmp_path, **mamba):
+    cfg = replace(preset("mamba-small-sparse"), num_envs=4, rollout=8, eval_every=0, mamba=replace(TINY, **mamba))
+    return make_trainer(cfg, tmp_path / "run", progress=False)
+
+
+def test_imagined_rollouts_keep_shapes_and_agent_masks(tmp_path):
+    trainer = _bottleneck_trainer(tmp_path)
+    trainer.worker.collect(12)
+    seq = trainer.replay.sample(6, 5, trainer.sampler)
+    seq["alive"][:, :3, 1] = False  # the second agent has left in half the sequences
+    seq["alive"][0, 5] = False  # and nobody is on the board at one start: no world for it
+    im = trainer.imagine(seq)
+    M = 5 * 6 - 1
+    F = TINY.feature
+    assert im["feature"].shape == (TINY.horizon + 1, M, 2, F) and im["action"].shape == (TINY.horizon, M, 2)
+    assert im["reward"].shape == im["discount"].shape == (TINY.horizon, M)
+    assert im["alive"].shape == (M, 2) and int((~im["alive"][:, 1]).sum()) == 5 * 3
+    assert bool((im["discount"] >= 0).all()) and bool((im["discount"] <= 1).all())
+    losses = trainer._agent_step()
+    assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+
+
+def test_world_model_fits_a_fixed_batch(tmp_path):
+    torch.manual_seed(0)
+    trainer = _bottleneck_trainer(tmp_path, model_lr=3e-3, mamba_dropout=0.0)
+    trainer.worker.collect(40)
+    seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
+    first, before = trainer.model_loss(seq)
+    for _ in range(150):
+        loss, _ = trainer.model_loss(seq)
+        trainer._step(trainer.optimizer, trainer.policy.model.parameters(), loss, "loss")
+    last, after = trainer.model_loss(seq)
+    assert float(last.detach()) < float(first.detach()) / 2, (before, after)
+    # The action behind a step cannot always be told from its outcome (a blocked move looks like a
+    # stay), so the info loss keeps a floor; the other terms are fitted far down.
+    rest = lambda parts: sum(v for k, v in parts.items() if k != "model_info")  # noqa: E731
+    assert rest(after) < rest(before) / 10, (before, after)
+
+
+def test_checkpoint_round_trip_and_resume(tmp_path):
+    run = tmp_path / "run"
+    cfg = replace(preset("mamba-smoke"), total_steps=16 * 6 * 8, checkpoint_every=4, threads=1,
+                  mamba=replace(preset("mamba-smoke").mamba, min_buffer=100))  # fmt: skip
+    first = make_trainer(cfg, run, progress=False)
+    first.run()
+    assert first.rounds > 0
+    data = load_checkpoint(run)
+    policy, saved = policy_from_checkpoint(data)
+    assert isinstance(policy, MambaAgent) and saved == cfg
+    for k, v in first.policy.state_dict().items():
+        torch.testing.assert_close(policy.state_dict()[k], v)
+    resumed = make_trainer(replace(cfg, total_steps=16 * 6 * 12), run, resume=True, progress=False)
+    assert (resumed.update, resumed.episodes, resumed.rounds) == (8, first.episodes, first.rounds)
+    assert resumed.entropy == first.entropy
+    for k, v in first.target_critic.state_dict().items():
+        torch.testing.assert_close(resumed.target_critic.state_dict()[k], v)
+    resumed.run()
+    assert load_checkpoint(run)["update"] == 12
+
+
+def test_train_and_eval_cli_take_mamba(tmp_path):
+    def srmt(*args):
+        return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=tmp_path,
+                              timeout=600)  # fmt: skip
+
+    proc = srmt("train", "--preset", "mamba-smoke", "--total-steps", "2880", "--out", "run", "--threads", "1")
+    assert proc.returncode == 0, proc.stderr
+    proc = srmt("eval", "--checkpoint", "run", "--lengths", "3", "--out", "res.json")
+    assert proc.returncode == 0, proc.stderr
+    records = json.loads((tmp_path / "res.json").read_text())
+    assert len(records) == 10 and {r["algorithm"] for r in records} == {"MAMBA"}
+    bad = srmt("train", "--preset", "mamba-smoke", "--attention-heads", "3", "--out", "bad")
+    assert bad.returncode != 0 and "attention_heads: 3 does not divide mamba_hidden 64" in bad.stderr
+
+
+@pytest.mark.slow
+def test_mamba_learns_the_corridor(tmp_path):
+    run = tmp_path / "run"
+    make_trainer(replace(preset("mamba-smoke"), total_steps=16 * 6 * 300, threads=1), run, progress=False).run()
+    csr = [json.loads(line).get("charts/CSR", 0.0) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert csr[0] < 0.2 and max(csr) >= 0.9, csr
