@@ -12,7 +12,7 @@ import torch
 
 from .envs import GridEnv, make_layout, random_obstacles, random_starts_goals
 from .envs.layout import lifelong_goal_sequences
-from .envs.maps import bottleneck_layout
+from .tasks.bottleneck import bottleneck_layout
 
 
 @dataclass(frozen=True)

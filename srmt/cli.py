@@ -353,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--cores", help="models and train: cores to measure, comma-separated (default: all)")
     bench.set_defaults(func=_bench)
     from .config import PRESETS, add_config_flags
-    from .envs.tasks import QUICK_LENGTHS
+    from .tasks import QUICK_LENGTHS
 
     train = sub.add_parser(
         "train",

@@ -27,7 +27,7 @@ class TrainConfig:
     ignore the PPO-only fields below"""
     task: str = "bottleneck"
     """bottleneck (the 16 training maps) | crowd (those corridors with 2, 4, 6 and 8 agents, see
-    srmt/envs/crowd.py) | lifelong-mazes | lifelong-random (the POGEMA benchmark's training maps, restart,
+    srmt/tasks/crowd.py) | lifelong-mazes | lifelong-random (the POGEMA benchmark's training maps, restart,
     soft, radius 5) | corridor (one agent, a 5-cell corridor: the smoke test)"""
     agents: int = 64
     """agents per environment of the lifelong tasks"""

@@ -11,12 +11,12 @@ from pathlib import Path
 
 from .checkpoint import load_checkpoint
 from .config import preset
-from .envs.tasks import QUICK_LENGTHS
 from .eval.plots import generalisation
 from .eval.results import make_record, markdown_report, write_results
 from .eval.runner import evaluate
 from .eval.suites import suite_cases
 from .ppo.trainer import Trainer
+from .tasks import QUICK_LENGTHS
 from .training import policy_from_checkpoint
 from .viz.render import render_episode, write_episode
 

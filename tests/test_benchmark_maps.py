@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from srmt.envs.benchmark_maps import benchmark_map, map_names, read_maps_yaml, to_ascii
+from srmt.tasks.benchmark_maps import benchmark_map, map_names, read_maps_yaml, to_ascii
 
 DATA = Path(__file__).parent / "data" / "pogema_benchmark"
 
@@ -39,9 +39,9 @@ def test_lifelong_training_runs_on_the_training_maps(tmp_path):
     from dataclasses import replace
 
     from srmt.config import preset
-    from srmt.envs.tasks import lifelong_train_env
     from srmt.ppo.trainer import Trainer
     from srmt.runlog import read_log
+    from srmt.tasks import lifelong_train_env
 
     env = lifelong_train_env(3, agents=8, episode_steps=16, seed=1)
     env.reset(seed=1)

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from srmt.envs import GridEnv
-from srmt.envs.crowd import CROWD_TEST_AGENTS, crowd_episode_steps, crowd_layout, crowd_obstacles, room_rows
-from srmt.envs.tasks import ENGINE_SETTINGS, MAP_SETS, crowd_train_env
 from srmt.eval.results import make_record
+from srmt.tasks import ENGINE_SETTINGS, MAP_SETS, crowd_train_env
+from srmt.tasks.crowd import CROWD_TEST_AGENTS, crowd_episode_steps, crowd_layout, crowd_obstacles, room_rows
 
 
 def reachable(obstacles: np.ndarray, start) -> set:

@@ -176,8 +176,8 @@ def test_run_in_pogema_drives_the_real_environment_like_ours():
 def test_lifelong_benchmark_cases_are_pogemas_episodes():
     """A lifelong-mazes case: pogema, given the benchmark map and seed 0, places the same agents and
     goals, and the episode's throughput is the same in both engines under the same actions."""
-    from srmt.envs.benchmark_maps import benchmark_map, to_ascii
-    from srmt.envs.tasks import Case, case_layout, eval_env
+    from srmt.tasks import Case, case_layout, eval_env
+    from srmt.tasks.benchmark_maps import benchmark_map, to_ascii
 
     case = Case(0, 5, 32, 16, "lifelong-mazes")
     lay = case_layout(case)

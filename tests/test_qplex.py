@@ -14,11 +14,11 @@ import torch
 
 from srmt.checkpoint import load_checkpoint
 from srmt.config import preset
-from srmt.envs.tasks import corridor_train_env
 from srmt.eval.runner import evaluate_policy
 from srmt.qplex.agent import QAgent
 from srmt.qplex.mixer import DuplexMixer
 from srmt.qplex.replay import EpisodeReplay
+from srmt.tasks import corridor_train_env
 from srmt.training import make_trainer, policy_from_checkpoint
 
 

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from srmt.envs import GridEnv, make_layout
-from srmt.envs.maps import bottleneck_ascii, bottleneck_obstacles, bottleneck_starts_goals
 from srmt.envs.paths import bfs_next
-from srmt.envs.tasks import (
+from srmt.scripted import path_following_actions
+from srmt.tasks import (
     MAP_SETS,
     TEST_LENGTHS,
     TRAIN_LENGTHS,
@@ -19,7 +19,7 @@ from srmt.envs.tasks import (
     eval_env,
     map_set,
 )
-from srmt.scripted import path_following_actions
+from srmt.tasks.bottleneck import bottleneck_ascii, bottleneck_obstacles, bottleneck_starts_goals
 
 STAY, UP, DOWN, LEFT, RIGHT = range(5)
 

@@ -13,10 +13,10 @@ import torch
 
 from srmt.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
 from srmt.config import TrainConfig, preset
-from srmt.envs.tasks import corridor_train_env
 from srmt.eval.runner import evaluate_policy
 from srmt.ppo.gae import gae
 from srmt.ppo.trainer import Trainer, TrainingError
+from srmt.tasks import corridor_train_env
 from srmt.training import policy_from_checkpoint
 
 

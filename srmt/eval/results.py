@@ -25,7 +25,9 @@ def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task:
     (``num_agents``), lifelong ones their benchmark map, as the benchmark's own records do."""
     grid = {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed}
     if task.startswith("lifelong-"):
-        grid = {"map_name": f"validation-{task.removeprefix('lifelong-')}-seed-{seed:03d}", "num_agents": agents}
+        from ..tasks.lifelong import lifelong_map_name
+
+        grid = {"map_name": lifelong_map_name(task.removeprefix("lifelong-"), seed), "num_agents": agents}
     elif task == "crowd":
         grid = {"map_name": f"crowd-N{agents}-L{length}", "corridor_length": length, "num_agents": agents, "seed": seed}
     return {"metrics": metrics, "env_grid_search": grid, **meta}

@@ -9,8 +9,8 @@ import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
-from ..envs.tasks import ENGINE_SETTINGS, eval_env
 from ..models.policy import NUM_ACTIONS, ActorCritic
+from ..tasks import ENGINE_SETTINGS, eval_env
 from ..threads import adapt_threads
 from .sampling import gumbel_noise
 from .suites import Case

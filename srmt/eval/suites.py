@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ..envs.tasks import MAP_SETS, TEST_SEEDS, Case, test_episode_steps
+from ..tasks import MAP_SETS, TEST_SEEDS, Case, test_episode_steps
 
 __all__ = ["Case", "parse_lengths", "suite_cases"]
 

@@ -17,11 +17,11 @@ import torch
 from .. import distributed
 from ..checkpoint import list_checkpoints, load_newest_good, save_checkpoint
 from ..config import TrainConfig
-from ..envs.tasks import make_train_env, task_radius, train_map_cases
 from ..eval.runner import evaluate
 from ..models.policy import ActorCritic
 from ..runfolder import Interrupted, prepare_run_folder, stop_signals
 from ..runlog import RunLog
+from ..tasks import make_train_env, task_radius, train_map_cases
 from ..threads import adapt_threads, set_threads, threads_per_job
 from .gae import gae
 from .loss import ppo_loss

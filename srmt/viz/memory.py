@@ -21,7 +21,7 @@ def memory_distances(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(cosine distance, grid distance, same room) of every pair of agents at every step where both
     are active (memory at step k was computed while acting on frame k)."""
-    from ..envs.crowd import room_rows
+    from ..tasks.crowd import room_rows
 
     if not getattr(getattr(policy, "core", None), "memory", False):
         raise ValueError("checkpoint: this policy has no memory tokens to analyse (use an srmt or rmt checkpoint)")

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import torch
 
-from ..envs.crowd import crowd_layout
 from ..envs.grid import GridEnv
 from ..envs.layout import make_layout
-from ..envs.maps import bottleneck_layout
-from ..envs.tasks import ENGINE_SETTINGS, test_episode_steps
 from ..eval.runner import episode_seed, policy_act_fn, scripted_act_fn
 from ..eval.suites import Case
+from ..tasks import ENGINE_SETTINGS, test_episode_steps
+from ..tasks.bottleneck import bottleneck_layout
+from ..tasks.crowd import crowd_layout
 from .record import Episode, record_episode
 
 
@@ -30,7 +30,7 @@ def render_episode(
     progress=None,
     agents: int = 2,
 ) -> Episode:
-    """``agents`` > 2: the crowded bottleneck of that many agents (``envs/crowd.py``) instead."""
+    """``agents`` > 2: the crowded bottleneck of that many agents (``tasks/crowd.py``) instead."""
     task = "crowd" if agents > 2 else "bottleneck"
     if map_text is not None:
         layout = make_layout(map_text, max_episode_steps=max_steps or 256)

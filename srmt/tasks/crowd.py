@@ -19,9 +19,11 @@ must take turns).
 from __future__ import annotations
 
 import numpy as np
+import torch
 
-from .layout import Layout, make_layout
-from .maps import BOTTLENECK_WIDTH, CORRIDOR_COL
+from ..envs.grid import GridEnv
+from ..envs.layout import Layout, make_layout
+from .bottleneck import BOTTLENECK_WIDTH, CORRIDOR_COL, ENGINE_SETTINGS, TRAIN_EPISODE_STEPS, TRAIN_LENGTHS
 
 CROWD_TRAIN_AGENTS = (2, 4, 6, 8)
 CROWD_TEST_AGENTS = (2, 4, 6, 8, 12, 16)
@@ -73,3 +75,30 @@ def crowd_layout(length: int, agents: int, seed: int | None, max_episode_steps: 
     starts, goals = crowd_starts_goals(length, agents, seed)
     steps = max_episode_steps or crowd_episode_steps(length, agents)
     return make_layout(crowd_obstacles(length, agents), starts, goals, max_episode_steps=steps)
+
+
+def crowd_train_env(
+    num_envs: int,
+    *,
+    reward: str = "sparse",
+    seed: int = 0,
+    episode_steps: int = TRAIN_EPISODE_STEPS,
+    device: str | torch.device = "cpu",
+    env_offset: int = 0,
+) -> GridEnv:
+    """Crowded training bottlenecks, a fresh instance every episode: environment g has
+    ``CROWD_TRAIN_AGENTS[g % 4]`` agents on the training length ``TRAIN_LENGTHS[(g // 4) % 16]``, so one
+    batch mixes 2, 4, 6 and 8 agents (fewer than 8 are padded with inactive agents)."""
+    if num_envs < 1:
+        raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
+    slots = [(TRAIN_LENGTHS[(g // 4) % len(TRAIN_LENGTHS)], CROWD_TRAIN_AGENTS[g % 4])
+             for g in range(env_offset, env_offset + num_envs)]  # fmt: skip
+    first = np.random.default_rng(seed).integers(0, 2**31, size=env_offset + num_envs)[env_offset:]
+    layouts = [crowd_layout(L, n, int(s), episode_steps) for (L, n), s in zip(slots, first)]
+
+    def fresh(b: int, rng: np.random.Generator):
+        L, n = slots[b]
+        return crowd_layout(L, n, int(rng.integers(0, 2**31)), episode_steps)
+
+    return GridEnv(layouts, layout_fn=fresh, reward=reward, observation="srmt", device=device, env_offset=env_offset,
+                   num_agents=max(CROWD_TRAIN_AGENTS), **ENGINE_SETTINGS)  # fmt: skip

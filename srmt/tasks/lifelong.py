@@ -1,0 +1,67 @@
+"""Lifelong MAPF on the POGEMA benchmark's maps (``benchmark_maps.py``): agents get a new goal on
+arrival. Protocol: ``restart``, ``soft`` collisions, radius 5; starts and goal sequences of POGEMA's
+generator with seed 0; N in {8, 16, 24, 32, 48, 64}; 128 steps (mazes) or 256 (random); metric
+``avg_throughput``. Training: a random map of the benchmark's training set each episode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..envs.grid import GridEnv
+from ..envs.layout import Layout
+from .bottleneck import TRAIN_EPISODE_STEPS
+
+LIFELONG_AGENTS = (8, 16, 24, 32, 48, 64)
+LIFELONG_SETTINGS = dict(collision_system="soft", on_target="restart", obs_radius=5)
+LIFELONG_ENV_SEED = 0  # the benchmark's environment seed (starts, goals) on every map
+
+
+def lifelong_map_name(kind: str, map_seed: int) -> str:
+    """The benchmark map of a ``kind`` (mazes or random) seed: seeds 0-127 are the validation maps,
+    higher ones the training maps of the same kind."""
+    from .benchmark_maps import SETS
+
+    prefix = "validation" if map_seed < 128 else "training"
+    digits = len(str(max(SETS[f"{prefix}-{kind}"][1])))
+    return f"{prefix}-{kind}-seed-{str(map_seed).zfill(digits)}"
+
+
+def lifelong_layout(kind: str, map_seed: int, agents: int, max_steps: int) -> Layout:
+    """A lifelong instance: the benchmark map (``kind`` mazes or random; seeds 0-127 the validation maps,
+    higher ones the training maps), POGEMA's starts and goal sequences for ``agents`` agents."""
+    from ..envs.layout import lifelong_goal_sequences, make_layout, random_starts_goals
+    from .benchmark_maps import benchmark_map
+
+    obstacles = benchmark_map(lifelong_map_name(kind, map_seed))
+    starts, goals = random_starts_goals(obstacles, agents, LIFELONG_ENV_SEED)
+    sequences = lifelong_goal_sequences(obstacles, goals, LIFELONG_ENV_SEED, max_steps + 1)
+    return make_layout(obstacles, starts, sequences, max_steps)
+
+
+def lifelong_train_env(
+    num_envs: int,
+    *,
+    task: str = "lifelong-mazes",
+    agents: int = 64,
+    reward: str = "follower",
+    seed: int = 0,
+    episode_steps: int = TRAIN_EPISODE_STEPS,
+    device: str | torch.device = "cpu",
+    env_offset: int = 0,
+) -> GridEnv:
+    """Lifelong training on the benchmark's training maps (``training-mazes`` or ``training-random``):
+    every episode a random training map with fresh POGEMA starts and goal sequences for ``agents``
+    agents, on a 21 x 21 canvas (the largest map)."""
+    from .benchmark_maps import SETS
+
+    seeds = list(SETS["training-" + task.removeprefix("lifelong-")][1])
+
+    def draw(rng: np.random.Generator) -> Layout:
+        return lifelong_layout(task.removeprefix("lifelong-"), int(rng.choice(seeds)), agents, episode_steps)
+
+    rngs = [np.random.default_rng([seed, env_offset + b]) for b in range(num_envs)]
+    return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation="srmt",
+                   device=device, env_offset=env_offset, canvas_shape=(21, 21), num_agents=agents,
+                   **LIFELONG_SETTINGS)  # fmt: skip
