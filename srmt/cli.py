@@ -148,7 +148,7 @@ def _eval(args: argparse.Namespace) -> int:
                                             device=device, progress=bar)  # fmt: skip
                 results = distributed.map_sharded(run, cases, ctx)
         else:
-            name, meta = {"path_following": "PathFollowing", "random": "Random"}.get(what, what), {}
+            name, meta = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}.get(what, what), {}
             with progress_bar(len(cases[ctx.rank :: ctx.world]), name, disable=not ctx.main) as bar:
                 run = functools.partial(
                     evaluate, scripted=what, torch_seed=args.torch_seed, device=device, progress=bar
@@ -371,7 +371,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
     ev = sub.add_parser("eval", help="evaluate checkpoints (and scripted baselines) on a test suite")
     ev.add_argument("--checkpoint", nargs="+", help="run folders or checkpoint files (several: seeds, methods)")
-    ev.add_argument("--scripted", nargs="+", choices=["path_following", "random"], help="scripted baselines")
+    ev.add_argument(
+        "--scripted",
+        nargs="+",
+        choices=["path_following", "pibt", "random"],
+        help="scripted baselines (pibt: the congestion-aware planner PIBT, see srmt/scripted.py)",
+    )
     ev.add_argument("--suite", default="bottleneck-test",
                     help="bottleneck-test | bottleneck-train | bottleneck-quick | crowd-test | crowd-train | "
                     "lifelong-mazes | lifelong-random")  # fmt: skip

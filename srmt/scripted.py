@@ -1,13 +1,14 @@
-"""Scripted shortest-path following, a floor for every table (the random floor draws from the
-evaluation's per-episode streams, see ``eval/runner.py``). It reads the engine directly: it is not
-learned and sees the whole map, like POGEMA's A* agent."""
+"""Scripted baselines. Shortest-path following, a floor for every table (the random floor draws from
+the evaluation's per-episode streams, see ``eval/runner.py``), and PIBT, a congestion-aware planner.
+Both read the engine directly: they are not learned and see the whole map, like POGEMA's A* agent."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from .envs.grid import GridEnv
-from .envs.paths import PathFields
+from .envs.paths import PathFields, bfs_distances, map_fields
 
 
 def path_following_actions(env: GridEnv) -> torch.Tensor:
@@ -22,3 +23,99 @@ def path_following_actions(env: GridEnv) -> torch.Tensor:
     for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
         actions = torch.where(delta == d, action, actions)
     return actions
+
+
+# -------------------------------------------------------------------------------------------------
+# PIBT: a congestion-aware planner
+
+
+class DistanceFields:
+    """Moves to a goal from every canvas cell, per (map, goal), computed in batches and cached."""
+
+    def __init__(self, env: GridEnv):
+        self.env = env
+        self.cache: dict[tuple[int, int], np.ndarray] = {}
+        self.base = torch.full((env.cells + 1,), 1 << 30, dtype=torch.int32)
+
+    def get(self, b: np.ndarray, goals: np.ndarray) -> list[np.ndarray]:
+        env = self.env
+        keys = [(env.map_keys[int(e)], int(g)) for e, g in zip(b, goals)]
+        missing: dict[tuple[int, int], int] = {}
+        for key, e in zip(keys, b):
+            if key not in self.cache:
+                missing.setdefault(key, int(e))
+        if missing:
+            fields = map_fields(env, list(missing), list(missing.values()), bfs_distances, self.base)
+            self.cache.update({k: v.cpu().numpy() for k, v in fields.items()})
+        return [self.cache[k] for k in keys]
+
+
+class PIBT:
+    """Priority Inheritance with Backtracking (Okumura et al., AIJ 2022), one step at a time for every
+    environment: agents in priority order take the free neighbouring cell (or their own) closest to
+    their goal, ties broken at random; an agent standing in the way inherits the priority and must move
+    on first, and when it cannot, the asker tries its next cell. The joint move never puts two agents
+    in one cell nor swaps two, so under ``soft`` collisions (the lifelong benchmark's) it is carried out
+    as planned; ``block_both`` (the Bottleneck's) also holds back an agent that follows another into the
+    cell it leaves, which then moves a step later. An agent's priority grows by
+    one every step it is not on its goal and falls back to its random tie-breaker (in [0, 1)) when it
+    reaches one, so agents left behind get through a congested corridor in turn. It sees the whole map
+    and every agent: a centralised reference, not a learned or decentralised policy."""
+
+    def __init__(self, env: GridEnv, seeds: torch.Tensor):
+        self.env = env
+        self.rngs = [np.random.default_rng(int(s)) for s in seeds.tolist()]
+        self.tie = np.stack([rng.random(env.N) for rng in self.rngs])  # (B, N)
+        self.priority = self.tie.copy()
+        self.last_goal = env.goal.cpu().numpy().copy()
+        self.distances = DistanceFields(env)
+        self.moves = {0: 0, -env.W: 1, env.W: 2, -1: 3, 1: 4}  # canvas step -> action
+
+    def actions(self) -> torch.Tensor:
+        env = self.env
+        pos, goal = env.pos.cpu().numpy(), env.goal.cpu().numpy()
+        active = env.active.cpu().numpy()
+        free = env.obstacles[:, : env.cells].cpu().numpy() == 0
+        new_goal = goal != self.last_goal
+        self.priority = np.where((pos == goal) | new_goal, self.tie, self.priority + 1)
+        self.last_goal = goal.copy()
+        b_ids, n_ids = np.nonzero(active)
+        fields = self.distances.get(b_ids, goal[b_ids, n_ids])
+        dist = {(int(b), int(n)): f for b, n, f in zip(b_ids, n_ids, fields)}
+        actions = np.zeros((env.B, env.N), dtype=np.int64)
+        steps = (0, -env.W, env.W, -1, 1)
+        for b in np.unique(b_ids).tolist():
+            agents = [int(n) for n in np.nonzero(active[b])[0]]
+            fields = {n: dist[(b, n)] for n in agents}
+            target = pibt_step(pos[b], free[b], fields, agents, self.priority[b], self.rngs[b], steps)
+            for i, c in target.items():
+                actions[b, i] = self.moves[c - int(pos[b, i])]
+        return torch.from_numpy(actions).to(env.device)
+
+
+def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], agents: list[int],
+              priority: np.ndarray, rng: np.random.Generator, steps: tuple[int, ...]) -> dict[int, int]:  # fmt: skip
+    """One PIBT step of one environment: each of ``agents`` (at canvas cells ``pos``) -> its next cell."""
+    here = {int(pos[n]): n for n in agents}
+    target: dict[int, int] = {}  # agent -> its next cell
+    taken: dict[int, int] = {}  # next cell -> agent
+
+    def plan(i: int, asker: int | None) -> bool:
+        cur = int(pos[i])
+        cells = [cur + s for s in steps if free[cur + s]]
+        order = sorted(cells, key=lambda c: (int(dist[i][c]), rng.random()))
+        for c in order:
+            if c in taken or (asker is not None and c == int(pos[asker])):
+                continue
+            target[i], taken[c] = c, i
+            k = here.get(c)
+            if k is not None and k != i and k not in target and not plan(k, i):
+                continue  # k stays where it is: c is k's now, try the next cell
+            return True
+        target[i], taken[cur] = cur, i
+        return False
+
+    for i in sorted(agents, key=lambda n: -priority[n]):
+        if i not in target:
+            plan(i, None)
+    return target

@@ -46,13 +46,16 @@ def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None 
 
 
 def scripted_act_fn(env: GridEnv, name: str, seeds: torch.Tensor) -> ActFn:
-    from ..scripted import path_following_actions
+    from ..scripted import PIBT, path_following_actions
 
     if name == "path_following":
         return lambda obs, state, reset, active, step: (path_following_actions(env), state)
+    if name == "pibt":
+        planner = PIBT(env, seeds)
+        return lambda obs, state, reset, active, step: (planner.actions(), state)
     if name == "random":
         return lambda obs, state, reset, active, step: (gumbel_noise(seeds, step, env.N, NUM_ACTIONS).argmax(-1), state)
-    raise ValueError(f"scripted: unknown name {name!r}; valid: path_following, random")
+    raise ValueError(f"scripted: unknown name {name!r}; valid: path_following, pibt, random")
 
 
 @torch.no_grad()

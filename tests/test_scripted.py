@@ -1,0 +1,60 @@
+"""The scripted baselines: PIBT's joint moves are conflict-free and it gets through the congestion
+that stops shortest-path following."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from srmt.envs.paths import bfs_distances
+from srmt.eval.runner import evaluate
+from srmt.scripted import PIBT
+from srmt.tasks import Case, eval_env
+
+
+def test_bfs_distances_by_hand():
+    free = torch.tensor([[[1, 1, 1], [0, 0, 1], [1, 1, 1]]], dtype=torch.bool)
+    d = bfs_distances(free, torch.tensor([6])).reshape(3, 3)  # goal: bottom-left corner
+    assert d[2].tolist() == [0, 1, 2] and d[1, 2] == 3 and d[0].tolist() == [6, 5, 4]
+    assert int(d[1, 0]) > 1 << 20  # an obstacle
+
+
+@pytest.mark.parametrize("task, agents", [("lifelong-mazes", 48), ("crowd", 16)])
+def test_pibt_never_puts_two_agents_in_one_cell_nor_swaps_them(task, agents):
+    length = 0 if task.startswith("lifelong") else 5
+    cases = [Case(length, seed, 40, agents, task) for seed in range(4)]
+    env = eval_env(cases)
+    env.reset()
+    planner = PIBT(env, torch.arange(4))
+    for _ in range(40):
+        before = env.pos.clone()
+        actions = planner.actions()
+        intended = torch.where(env.active, before + env.moves[actions], before)
+        for b in range(env.B):
+            live = env.active[b].nonzero().squeeze(1)
+            cells = intended[b, live].tolist()
+            assert len(set(cells)) == len(cells)  # one agent per cell
+            start = dict(zip(before[b, live].tolist(), live.tolist()))
+            for i, c in zip(live.tolist(), cells):
+                j = start.get(c)
+                assert j is None or j == i or intended[b, j] != before[b, i]  # no swaps
+        acting = env.active.clone()
+        held = torch.zeros_like(acting)  # cells held by an agent at the step's start, per agent's target
+        for b in range(env.B):
+            held[b] = torch.isin(intended[b], before[b][acting[b]]) & (intended[b] != before[b])
+        env.step(actions)
+        arrived = env.pos == intended
+        if task.startswith("lifelong"):  # soft collisions: nothing ever blocks a conflict-free joint move
+            assert bool(arrived[acting].all())
+        else:  # block_both holds back an agent that follows another into the cell it leaves, no one else
+            assert bool((arrived | held)[acting].all())
+
+
+def test_pibt_gets_through_congestion_that_stops_path_following():
+    crowd = [Case(5, seed, 170, 8, "crowd") for seed in range(3)]
+    pibt, following = (evaluate(crowd, scripted=name) for name in ("pibt", "path_following"))
+    assert np.mean([r["CSR"] for r in pibt]) > 0.5 > np.mean([r["CSR"] for r in following])
+    mazes = [Case(0, seed, 64, 32, "lifelong-mazes") for seed in range(2)]
+    pibt, following = (evaluate(mazes, scripted=name) for name in ("pibt", "path_following"))
+    assert np.mean([r["avg_throughput"] for r in pibt]) > 3 * np.mean([r["avg_throughput"] for r in following])
