@@ -20,7 +20,7 @@ def corridor_train_env(
 ) -> GridEnv:
     """One agent walking a 5-cell corridor to its far end: the smallest task that needs learning (a
     random policy rarely gets there within ``episode_steps``)."""
-    from .layout import make_layout
+    from ..envs.layout import make_layout
 
     layout = make_layout(CORRIDOR, max_episode_steps=episode_steps)
     return GridEnv([layout] * num_envs, reward=reward, observation="srmt", device=device, env_offset=env_offset,
