@@ -232,8 +232,31 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
     head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"
     path = out / "progress.md"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(head + "\n".join(rows) + "\n")
+    path.write_text(head + "\n".join(rows) + "\n" + learning_speed_table(out, specs))
     return path
+
+
+def learning_speed_table(out: Path, specs: list[RunSpec]) -> str:
+    """Per regime x reward x core, over the finished seeds: the agent-steps to the first training-map
+    evaluation with CSR >= 0.9 (the mean over the seeds that got there, and how many did), and the test
+    CSR's mean. How fast each core learns, where the final scores tie."""
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for spec in specs:
+        s = finished(out, spec)
+        if s is not None:
+            groups.setdefault((spec.regime, spec.reward, spec.core), []).append(s)
+    if not groups:
+        return ""
+    rows = ["", "## Learning speed", "",
+            "| regime | reward | core | seeds | reached training-map CSR ≥ 0.9 | mean agent-steps to it | test CSR |",
+            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for (regime, reward, core), runs in groups.items():
+        reached = [r["first_train_map_csr_0.9_at"] for r in runs if r["first_train_map_csr_0.9_at"] is not None]
+        mean = f"{sum(reached) / len(reached):,.0f}" if reached else "—"
+        csr = sum(r["test_CSR"] for r in runs) / len(runs)
+        rows.append(f"| {regime} | {reward} | {core} | {len(runs)} | {len(reached)} of {len(runs)} | {mean} "
+                    f"| {csr:.3f} |")  # fmt: skip
+    return "\n".join(rows) + "\n"
 
 
 def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_steps: int | None) -> int:

@@ -80,6 +80,7 @@ def test_progress_of_a_partial_sweep_keeps_the_runs_finished_before(tmp_path):
     assert "1 of 2 runs finished" in table
     rows = [line.split(" | ")[0] for line in table.splitlines() if line.startswith(("| paper-", "| ours-"))]
     assert rows == ["| paper-sparse-gru-s1", "| ours-directional-srmt-s1"]  # sparse before directional
+    assert "| paper | sparse | gru | 1 | 0 of 1 | — | 0.500 |" in table  # the learning-speed table
 
 
 def test_qplex_joins_the_grid_as_a_core():
