@@ -404,7 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.set_defaults(func=_plot)
     ren = sub.add_parser("render", help="an animated episode as SVG or GIF")
     ren.add_argument("--checkpoint", help="run folder or checkpoint file")
-    ren.add_argument("--scripted", choices=["path_following", "random"], help="a scripted baseline instead")
+    ren.add_argument("--scripted", choices=["path_following", "pibt", "random"], help="a scripted baseline instead")
     ren.add_argument("--length", type=int, default=30, help="Bottleneck corridor length")
     ren.add_argument("--seed", type=int, default=0, help="Bottleneck test seed (instance)")
     ren.add_argument("--map", help="a POGEMA ASCII map file with agents (a-z) and goals (A-Z) instead")

@@ -157,3 +157,14 @@ def test_eval_cli_errors(tmp_path, args, message):
     (tmp_path / "junk.pt").write_bytes(b"junk")
     proc = srmt(*args, cwd=tmp_path)
     assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_lifelong_report_shows_the_published_throughputs_beside_ours():
+    records = [make_record({"avg_throughput": 1.0 + 0.01 * s}, 0, s, agents=n, task="lifelong-mazes", algorithm="PIBT",
+                           suite="lifelong-mazes") for n in (8, 64) for s in range(3)]  # fmt: skip
+    text = markdown_report(records)
+    assert "RHCR (published)" in text and "MAMBA (published)" in text and "not rerun" in text
+    row = next(line for line in text.splitlines() if line.startswith("| 64 |"))
+    assert "| 2.587 |" in row and "1.010 ±" in row  # RHCR's published mean at 64 agents, and ours
+    crowd = [make_record({"CSR": 1.0}, 5, 0, agents=4, task="crowd", algorithm="SRMT", suite="crowd-test")]
+    assert "published" not in markdown_report(crowd)

@@ -147,16 +147,34 @@ def table_metrics(records: list[dict]) -> tuple[str, ...]:
     return SUMMARY_METRICS if any("CSR" in r["metrics"] for r in records) else ("avg_throughput",)
 
 
+PUBLISHED_FILE = Path(__file__).resolve().parents[2] / "docs" / "results" / "pogema-benchmark-published.json"
+PUBLISHED_SHOWN = ("RHCR", "Follower", "MATS-LP", "QPLEX", "MAMBA")
+
+
+def published_columns(records: list[dict], names: Sequence[str] = PUBLISHED_SHOWN, path: Path = PUBLISHED_FILE):
+    """The POGEMA benchmark's published mean throughput per N for the suite of lifelong ``records``:
+    [(name, {N: mean})]; empty for other suites or without the data file."""
+    suite = str(records[0].get("suite", "")) if records else ""
+    if not suite.startswith("lifelong-") or not path.exists():
+        return []
+    sets = json.loads(path.read_text())["sets"].get(suite, {})
+    return [(name, {int(n): v["mean"] for n, v in sets[name].items()}) for name in names if name in sets]
+
+
 def markdown_report(records: list[dict], compare: tuple[str, str] | None = None, metric: str = "CSR") -> str:
+    """Tables of every method's means with 95% intervals (a lifelong suite also shows the benchmark's
+    published throughputs, marked as such), and optionally a paired test."""
     shown = table_metrics(records)
+    published = published_columns(records)
     summary = summarize(records, shown)
     axis = "N" if axis_of(records) == "num_agents" else "L"
     lines = []
     for reward, methods in tables(summary):
         title = f"reward `{reward}`" if reward else "results"
         lines.append(f"### {title}\n")
-        head = f"| {axis} | " + " | ".join(f"{m[0]} {name}" for m in methods for name in shown) + " |"
-        lines += [head, "|" + "---|" * (1 + len(shown) * len(methods))]
+        head = f"| {axis} | " + " | ".join(f"{m[0]} {name}" for m in methods for name in shown)
+        head += "".join(f" | {name} (published)" for name, _ in published) + " |"
+        lines += [head, "|" + "---|" * (1 + len(shown) * len(methods) + len(published))]
         lengths = sorted({L for m in methods for L in summary[m] if L != "all"}) + ["all"]
         for L in lengths:
             cells = []
@@ -169,9 +187,13 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
                     mean, lo, hi = row[name]
                     digits = {"SoC": 0, "avg_throughput": 3}.get(name, 2)
                     cells.append(f"{mean:.{digits}f} ± {(hi - lo) / 2:.{digits}f}")
+            cells += [f"{values[L]:.3f}" if L in values else "" for _, values in published]
             lines.append(f"| {L} | " + " | ".join(cells) + " |")
         seeds = ", ".join(f"{m[0]}: {summary[m]['all']['train_seeds']}" for m in methods)
         lines.append(f"\nMean ± half-width of the 95% interval; training seeds per method: {seeds}.\n")
+        if published:
+            lines.append("(published): the POGEMA benchmark's released results (mean over the 128 maps), not rerun "
+                         "here; source in docs/results/pogema-benchmark-published.json.\n")  # fmt: skip
     if compare:
         t = paired_test(records, compare[0], compare[1], metric)
         lines.append(
