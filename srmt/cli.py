@@ -379,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--suite", default="bottleneck-test",
                     help="bottleneck-test | bottleneck-train | bottleneck-quick | crowd-test | crowd-train | "
-                    "lifelong-mazes | lifelong-random")  # fmt: skip
+                    "lifelong-mazes | lifelong-random | lifelong-warehouse")  # fmt: skip
     ev.add_argument("--lengths", help="custom corridor lengths, e.g. 5,100,1000 (test seeds 0-9, limit 2L+100)")
     ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
     ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")

@@ -52,3 +52,10 @@ def test_lifelong_training_runs_on_the_training_maps(tmp_path):
     rows = read_log(tmp_path / "run")
     assert any("charts/eval_throughput" in r for r in rows) and (tmp_path / "run" / "best.pt").exists()
     assert rows[-1]["charts/episodes"] >= 0 and rows[-1]["agent_steps"] == 2 * 8 * 8 * 4
+
+
+def test_the_warehouse_is_the_published_map():
+    from srmt.tasks.benchmark_maps import WFI_WAREHOUSE
+
+    published = read_maps_yaml((DATA / "warehouse-maps.yaml").read_text())["wfi_warehouse"]
+    assert published == WFI_WAREHOUSE and len(WFI_WAREHOUSE.split()) == 33

@@ -199,3 +199,31 @@ def test_lifelong_benchmark_cases_are_pogemas_episodes():
         _, _, _, _, info = ours.step(torch.as_tensor(actions)[None])
     assert all(truncated)
     assert float(info["episode"]["avg_throughput"][0]) == pytest.approx(infos[0]["metrics"]["avg_throughput"])
+
+
+@pytest.mark.parametrize("agents, seed", [(32, 0), (96, 7)])
+def test_warehouse_cases_are_pogemas_episodes(agents, seed):
+    """The warehouse (a map listing its start and goal cells): pogema places the same agents and first
+    goals, draws the same later goals, and scores the same throughput under the same actions."""
+    from srmt.tasks import Case, case_layout, eval_env
+    from srmt.tasks.benchmark_maps import WFI_WAREHOUSE
+
+    case = Case(0, seed, 40, agents, "lifelong-warehouse")
+    lay = case_layout(case)
+    gc = pogema.GridConfig(map=WFI_WAREHOUSE, num_agents=agents, seed=seed, on_target="restart",
+                           collision_system="soft", obs_radius=5, max_episode_steps=40)  # fmt: skip
+    env = pogema.pogema_v0(grid_config=gc)
+    env.reset()
+    np.testing.assert_array_equal(lay.starts + 5, np.asarray(env.unwrapped.grid.positions_xy))
+    ref = env.unwrapped.get_lifelong_targets_xy(ignore_borders=True)
+    for i, seq in enumerate(ref):
+        np.testing.assert_array_equal(lay.goals[i, : len(seq)], np.asarray(seq))
+    ours = eval_env([case], observation="pogema")
+    ours.reset()
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        actions = rng.integers(0, 5, size=agents)
+        _, _, _, truncated, infos = env.step(actions.tolist())
+        _, _, _, _, info = ours.step(torch.as_tensor(actions)[None])
+    assert all(truncated)
+    assert float(info["episode"]["avg_throughput"][0]) == pytest.approx(infos[0]["metrics"]["avg_throughput"])

@@ -223,24 +223,28 @@ def random_starts_goals(obstacles: np.ndarray, num_agents: int, seed: int | None
 
 
 def lifelong_goal_sequences(
-    obstacles: np.ndarray, first_goals: np.ndarray, seed: int | None, length: int
+    obstacles: np.ndarray, first_goals: np.ndarray, seed: int | None, length: int, targets: np.ndarray | None = None
 ) -> np.ndarray:
     """Goal sequences for ``restart`` episodes, as POGEMA 1.4.0 draws them: one generator per agent
     seeded from ``default_rng(seed)``; each next goal is a uniform cell of the agent's component (in
-    row-major order), redrawn while it equals the goal just reached. Returns ``(N, length, 2)``.
+    row-major order), or of ``targets`` (K, 2) in their order when the map lists its possible targets,
+    redrawn while it equals the goal just reached. Returns ``(N, length, 2)``.
 
     ``length = max_episode_steps + 1`` is always enough: every goal after the first costs a step.
     """
     n = first_goals.shape[0]
-    labels = component_labels(obstacles)
+    labels = component_labels(obstacles) if targets is None else None
     seeds = np.random.default_rng(seed).integers(np.iinfo(np.int32).max, size=n)
     out = np.empty((n, length, 2), dtype=np.int64)
     cells_of: dict[int, np.ndarray] = {}
     for i in range(n):
-        comp = int(labels[first_goals[i, 0], first_goals[i, 1]])
-        if comp not in cells_of:
-            cells_of[comp] = np.argwhere(labels == comp)  # row-major, as POGEMA lists them
-        cells = cells_of[comp]
+        if targets is not None:
+            cells = targets
+        else:
+            comp = int(labels[first_goals[i, 0], first_goals[i, 1]])
+            if comp not in cells_of:
+                cells_of[comp] = np.argwhere(labels == comp)  # row-major, as POGEMA lists them
+            cells = cells_of[comp]
         if len(cells) < 2 and length > 1:
             raise ValueError(f"goals: agent {i}'s component has a single cell, no new goal can be drawn")
         rng = np.random.default_rng(seeds[i])

@@ -24,7 +24,9 @@ def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task:
     """A pogema-toolbox record; crowd and lifelong episodes also name their number of agents
     (``num_agents``), lifelong ones their benchmark map, as the benchmark's own records do."""
     grid = {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed}
-    if task.startswith("lifelong-"):
+    if task == "lifelong-warehouse":  # one map, environment seeds (the benchmark's records keep the seed)
+        grid = {"map_name": "wfi_warehouse", "num_agents": agents, "seed": seed}
+    elif task.startswith("lifelong-"):
         from ..tasks.lifelong import lifelong_map_name
 
         grid = {"map_name": lifelong_map_name(task.removeprefix("lifelong-"), seed), "num_agents": agents}

@@ -44,7 +44,14 @@ from .crowd import (
     crowd_layout,
     crowd_train_env,
 )
-from .lifelong import LIFELONG_AGENTS, LIFELONG_SETTINGS, lifelong_layout, lifelong_train_env
+from .lifelong import (
+    LIFELONG_AGENTS,
+    LIFELONG_SETTINGS,
+    WAREHOUSE_AGENTS,
+    lifelong_layout,
+    lifelong_train_env,
+    warehouse_layout,
+)
 
 TASKS = ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random")
 __all__ = [  # the tasks' names that the rest of srmt uses, in one place
@@ -53,12 +60,15 @@ __all__ = [  # the tasks' names that the rest of srmt uses, in one place
     "TRAIN_LENGTHS", "Case", "MapSet", "bottleneck_layout", "bottleneck_train_env", "case_layout", "corridor_train_env",
     "crowd_episode_steps", "crowd_layout", "crowd_train_env", "engine_settings", "eval_env", "lifelong_layout",
     "lifelong_train_env", "make_train_env", "map_set", "task_radius", "test_episode_steps", "train_map_cases",
+    "WAREHOUSE_AGENTS", "warehouse_layout",
 ]  # fmt: skip
 
 
 def case_layout(case: Case) -> Layout:
     if case.task == "crowd":
         return crowd_layout(case.length, case.agents, case.seed, case.max_steps)
+    if case.task == "lifelong-warehouse":
+        return warehouse_layout(case.agents, case.seed, case.max_steps)
     if case.task.startswith("lifelong-"):
         return lifelong_layout(case.task.removeprefix("lifelong-"), case.seed, case.agents, case.max_steps)
     return bottleneck_layout(case.length, case.seed, case.max_steps)
@@ -99,6 +109,9 @@ MAP_SETS = {
     "bottleneck-quick": MapSet("bottleneck-quick", QUICK_LENGTHS),
     "lifelong-mazes": MapSet("lifelong-mazes", (0,), tuple(range(128)), 128, LIFELONG_AGENTS, "lifelong-mazes"),
     "lifelong-random": MapSet("lifelong-random", (0,), tuple(range(128)), 256, LIFELONG_AGENTS, "lifelong-random"),
+    "lifelong-warehouse": MapSet(
+        "lifelong-warehouse", (0,), tuple(range(128)), 256, WAREHOUSE_AGENTS, "lifelong-warehouse"
+    ),  # the seeds are environment seeds on the one map
     "crowd-test": MapSet("crowd-test", CROWD_TEST_LENGTHS, agents=CROWD_TEST_AGENTS, task="crowd"),
     "crowd-train": MapSet(
         "crowd-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS, agents=CROWD_TRAIN_AGENTS, task="crowd"

@@ -1,7 +1,13 @@
 """Lifelong MAPF on the POGEMA benchmark's maps (``benchmark_maps.py``): agents get a new goal on
-arrival. Protocol: ``restart``, ``soft`` collisions, radius 5; starts and goal sequences of POGEMA's
-generator with seed 0; N in {8, 16, 24, 32, 48, 64}; 128 steps (mazes) or 256 (random); metric
-``avg_throughput``. Training: a random map of the benchmark's training set each episode.
+arrival. Protocol: ``restart``, ``soft`` collisions, radius 5, metric ``avg_throughput``.
+
+- mazes and random: 128 maps each, starts and goal sequences of POGEMA's generator with seed 0,
+  N in {8, 16, 24, 32, 48, 64}, 128 steps (mazes) or 256 (random);
+- warehouse: the one ``wfi_warehouse`` map (33 x 46), environment seeds 0..127, N in {32, 64, ..., 192},
+  256 steps; agents start on the map's start cells and draw goals from its goal cells, as POGEMA does
+  for maps that list them.
+
+Training: a random map of the benchmark's training set each episode.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from .bottleneck import TRAIN_EPISODE_STEPS
 LIFELONG_AGENTS = (8, 16, 24, 32, 48, 64)
 LIFELONG_SETTINGS = dict(collision_system="soft", on_target="restart", obs_radius=5)
 LIFELONG_ENV_SEED = 0  # the benchmark's environment seed (starts, goals) on every map
+WAREHOUSE_AGENTS = (32, 64, 96, 128, 160, 192)
+WAREHOUSE = "wfi_warehouse"
 
 
 def lifelong_map_name(kind: str, map_seed: int) -> str:
@@ -38,6 +46,27 @@ def lifelong_layout(kind: str, map_seed: int, agents: int, max_steps: int) -> La
     starts, goals = random_starts_goals(obstacles, agents, LIFELONG_ENV_SEED)
     sequences = lifelong_goal_sequences(obstacles, goals, LIFELONG_ENV_SEED, max_steps + 1)
     return make_layout(obstacles, starts, sequences, max_steps)
+
+
+def warehouse_layout(agents: int, seed: int, max_steps: int) -> Layout:
+    """POGEMA's instance of the warehouse for an environment seed: ``default_rng(seed)`` shuffles the
+    possible starts, then the possible goals (each in row-major order), and the first ``agents`` of each
+    are the starts and first goals; later goals are drawn from the shuffled goal cells."""
+    from ..envs.layout import lifelong_goal_sequences, make_layout
+    from .benchmark_maps import WFI_WAREHOUSE
+
+    rows = WFI_WAREHOUSE.split()
+    starts = [(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch in ".@"]
+    goals = [(r, c) for r, row in enumerate(rows) for c, ch in enumerate(row) if ch in ".$"]
+    if agents > min(len(starts), len(goals)):
+        raise ValueError(f"agents: the warehouse has room for {min(len(starts), len(goals))}, got {agents}")
+    rng = np.random.default_rng(seed)
+    rng.shuffle(starts)  # Python lists, shuffled in place exactly as POGEMA shuffles its own
+    rng.shuffle(goals)
+    obstacles = np.array([[ch == "#" for ch in row] for row in rows])
+    targets = np.array(goals, dtype=np.int64)
+    sequences = lifelong_goal_sequences(obstacles, targets[:agents], seed, max_steps + 1, targets=targets)
+    return make_layout(obstacles, np.array(starts[:agents], dtype=np.int64), sequences, max_steps)
 
 
 def lifelong_train_env(
