@@ -293,7 +293,7 @@ def _quickstart(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .sweep import REGIMES, TOTAL_STEPS, estimate, grid, regime_config, run_sweep, write_progress
+    from .sweep import REGIMES, TOTAL_STEPS, estimate, grid, regime_config, run_sweep, ship_best, write_progress
 
     def items(text: str, what: str, valid=None, cast=str):
         try:
@@ -334,6 +334,9 @@ def _sweep(args: argparse.Namespace) -> int:
     check_writable(work, "work")
     write_progress(out, specs)
     failed = run_sweep(specs, out, work, args.jobs, total)
+    if args.ship and failed == 0:
+        for path in ship_best(specs, out, work, Path(args.ship)):
+            print(f"shipped {path}", file=sys.stderr)
     if failed < 0:
         return 128 - failed
     print(f"srmt sweep: done; {failed} failed; progress in {out / 'progress.md'}", file=sys.stderr)
@@ -452,6 +455,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", default="sweeps/fig2", help="records, summaries and progress.md (commit these)")
     sw.add_argument("--work", help="run folders (default runs/sweeps/<name of --out>)")
     sw.add_argument("--dry-run", action="store_true", help="print the grid and an estimated time, run nothing")
+    sw.add_argument(
+        "--ship",
+        metavar="DIR",
+        help="then copy the best seed's best.pt of every finished (reward, core) "
+        "of the ours regime to DIR/<core>-<reward>.pt (best by training-map evaluation)",
+    )
     sw.set_defaults(func=_sweep)
     models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
     models.set_defaults(func=_models)

@@ -325,6 +325,32 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     return failed
 
 
+def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:
+    """For every (reward, core) of the ``ours`` regime whose seeds have all finished, copies the best
+    seed's ``best.pt`` (highest training-map evaluation, CSR then ISR; ties: the lowest seed, never the
+    test suite) to ``into/<core>-<reward>.pt``. Returns the files written."""
+    import shutil
+
+    from .checkpoint import load_checkpoint
+
+    groups: dict[tuple[str, str], list[RunSpec]] = {}
+    for spec in specs:
+        if spec.regime == "ours":
+            groups.setdefault((spec.reward, spec.core), []).append(spec)
+    written = []
+    for (reward, core), runs in groups.items():
+        folders = [work / s.name / "best.pt" for s in runs]
+        if any(finished(out, s) is None for s in runs) or not all(f.exists() for f in folders):
+            continue
+        scores = [(tuple(load_checkpoint(f)["best_score"]), -s.seed, f) for s, f in zip(runs, folders)]
+        best = max(scores, key=lambda x: (x[0], x[1]))[2]
+        into.mkdir(parents=True, exist_ok=True)
+        target = into / f"{core}-{reward}.pt"
+        shutil.copyfile(best, target)
+        written.append(target)
+    return written
+
+
 def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: float = 1.5) -> dict[str, float]:
     """Agent-steps/s of each distinct (regime config, core), measured like ``srmt bench train`` at the
     per-job thread count, and the grid's time if no run stops early (an upper bound)."""

@@ -37,6 +37,7 @@ def test_paper_regime_checkpoint_keeps_the_reference_behaviours_and_short_corrid
 
 def test_checkpoints_are_shipped():
     stems = {p.stem for p in SHIPPED}
-    # one per core for the sparse reward from the reproduction grid (ours regime), and SRMT in the paper's
-    assert {f"{core}-sparse" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
+    # one per core and finished reward from the reproduction grid (ours regime), and SRMT in the paper's
+    for reward in ("sparse", "moving_negative"):
+        assert {f"{core}-{reward}" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
     assert "srmt-sparse-paper" in stems

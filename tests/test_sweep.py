@@ -104,3 +104,21 @@ def test_dry_run_with_qplex(tmp_path):
         assert name in proc.stdout
     bad = srmt("sweep", "--algos", "dreamer", "--dry-run", cwd=tmp_path)
     assert bad.returncode != 0 and "algos: unknown dreamer" in bad.stderr
+
+
+def test_ship_best_takes_the_best_training_map_score_and_the_lowest_seed_on_ties(tmp_path):
+    from srmt.checkpoint import load_checkpoint, save_checkpoint
+    from srmt.sweep import ship_best
+
+    specs = grid(["gru", "rmt"], ["sparse"], [1, 2, 3], ["ours"])
+    scores = {("gru", 1): [0.9, 0.95], ("gru", 2): [1.0, 1.0], ("gru", 3): [1.0, 1.0],
+              ("rmt", 1): [1.0, 1.0], ("rmt", 2): [1.0, 1.0], ("rmt", 3): [0.5, 0.7]}  # fmt: skip
+    (tmp_path / "out" / "summary").mkdir(parents=True)
+    for spec in specs:
+        save_checkpoint(tmp_path / "work" / spec.name, 0, {"best_score": scores[(spec.core, spec.seed)],
+                        "seed": spec.seed}, keep=0, name="best.pt")  # fmt: skip
+        if spec.name != "ours-sparse-rmt-s3":
+            (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
+    shipped = ship_best(specs, tmp_path / "out", tmp_path / "work", tmp_path / "ckpt")
+    assert [p.name for p in shipped] == ["gru-sparse.pt"]  # rmt has an unfinished seed: nothing shipped
+    assert load_checkpoint(shipped[0])["seed"] == 2
