@@ -243,12 +243,18 @@ def _render(args: argparse.Namespace) -> int:
     with progress_bar(0, "render", unit="step") as bar:
         ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
                             map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar,
-                            agents=args.agents)  # fmt: skip
+                            agents=args.agents, suite=args.suite)  # fmt: skip
     task = f"crowd N={args.agents}" if args.agents > 2 else "bottleneck"
     where = args.map or f"{task} L={args.length} seed={args.seed}"
+    if args.suite:
+        where = f"{args.suite} seed {args.seed}, {args.agents} agents"
     path = write_episode(ep, args.out, title=f"{name} on {where}")
     m = ep.metrics
-    print(f"{path}: {ep.frames - 1} steps, CSR {m.get('CSR', float('nan')):.0f}, ISR {m.get('ISR', float('nan')):.2f}")
+    if "avg_throughput" in m:
+        print(f"{path}: {ep.frames - 1} steps, throughput {m['avg_throughput']:.3f} goals per step")
+    else:
+        csr, isr = m.get("CSR", float("nan")), m.get("ISR", float("nan"))
+        print(f"{path}: {ep.frames - 1} steps, CSR {csr:.0f}, ISR {isr:.2f}")
     return 0
 
 
@@ -412,6 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--seed", type=int, default=0, help="Bottleneck test seed (instance)")
     ren.add_argument("--map", help="a POGEMA ASCII map file with agents (a-z) and goals (A-Z) instead")
     ren.add_argument("--agents", type=int, default=2, help="more than 2: a crowded bottleneck with that many agents")
+    ren.add_argument(
+        "--suite",
+        choices=["lifelong-mazes", "lifelong-random", "lifelong-warehouse"],
+        help="a lifelong benchmark map instead: --seed is the map (the warehouse: the instance)",
+    )
     ren.add_argument("--steps", type=int, help="episode limit (default: 2L + 100, or 256 with --map)")
     ren.add_argument("--greedy", action="store_true")
     ren.add_argument("--out", default="episode.svg", help="*.svg or *.gif")

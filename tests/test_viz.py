@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+import pytest
 import torch
 from PIL import Image
 
@@ -56,3 +57,13 @@ def test_memory_analysis_of_a_crowd_counts_every_pair_and_compares_rooms(tmp_pat
     summary = analyze_memory(policy, tmp_path, lengths=[3], seeds=range(2), agents=4)
     assert summary["agents"] == 4 and {"same_room_mean", "mannwhitney_p"} <= set(summary)
     assert summary["steps"] == len(cos) and (tmp_path / "memory_vs_distance.png").exists()
+
+
+def test_lifelong_episode_renders_with_moving_goals(tmp_path):
+    ep = render_episode(scripted="pibt", suite="lifelong-mazes", seed=3, agents=16, max_steps=40)
+    assert ep.positions.shape == ep.goals.shape == (41, 16, 2) and "avg_throughput" in ep.metrics
+    reached = ep.metrics["avg_throughput"] * 40
+    changed = int((ep.goals[1:] != ep.goals[:-1]).any(-1).sum())
+    assert reached == pytest.approx(changed)  # a goal moves on exactly when its agent reaches it
+    svg = write_episode(ep, tmp_path / "maze.svg").read_text()
+    assert svg.count("<circle") == 32 and svg.count('attributeName="cx"') > 16  # agents, and goals that move

@@ -20,14 +20,14 @@ def episode_frames(ep: Episode, cell: int = 16) -> list[Image.Image]:
             fill = (127, 140, 141) if ep.obstacles[r, c] else (244, 246, 247)
             draw.rectangle([c * cell, top + r * cell, (c + 1) * cell - 1, top + (r + 1) * cell - 1], fill=fill)
     pad = cell * 0.12
-    for i, (gr, gc) in enumerate(ep.goals):
-        box = [gc * cell + pad, top + gr * cell + pad, (gc + 1) * cell - pad, top + (gr + 1) * cell - pad]
-        draw.ellipse(box, outline=colour(i), width=2)
     frames = []
     for k in range(ep.frames):
         img = base.copy()
         d = ImageDraw.Draw(img)
         d.text((3, 3), f"step {k}/{ep.frames - 1}", fill="black")
+        for i, (gr, gc) in enumerate(ep.goals[k]):
+            box = [gc * cell + pad, top + gr * cell + pad, (gc + 1) * cell - pad, top + (gr + 1) * cell - pad]
+            d.ellipse(box, outline=colour(i), width=2)
         for i, (r, c) in enumerate(ep.positions[k]):
             if ep.active[k, i] or (k and ep.active[k - 1, i]):
                 d.ellipse([c * cell + pad, top + r * cell + pad, (c + 1) * cell - pad, top + (r + 1) * cell - pad],

@@ -16,7 +16,7 @@ class Episode:
     obstacles: np.ndarray  # (H, W) bool
     positions: np.ndarray  # (F, N, 2) row, col per frame (frame 0 = the start)
     active: np.ndarray  # (F, N) bool
-    goals: np.ndarray  # (N, 2)
+    goals: np.ndarray  # (F, N, 2) each agent's current goal per frame (lifelong agents get new ones)
     metrics: dict[str, float]
     memories: np.ndarray | None = None  # (F - 1, N, D) the core's memory per step, when it has one
 
@@ -34,11 +34,11 @@ def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: in
     obs, info = env.reset()
     n = int(env.exists[0].sum())
 
-    def where() -> np.ndarray:
-        rows, cols = env.rowcol(env.pos[0, :n])
+    def where(cells: torch.Tensor) -> np.ndarray:
+        rows, cols = env.rowcol(cells[0, :n])
         return np.stack([rows.cpu().numpy(), cols.cpu().numpy()], 1)
 
-    positions, active, memories = [where()], [env.active[0, :n].cpu().numpy()], []
+    positions, goals, active, memories = [where(env.pos)], [where(env.goal)], [env.active[0, :n].cpu().numpy()], []
     reset = env.exists.clone()
     step, metrics = 0, {}
     while True:
@@ -50,20 +50,19 @@ def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: in
         if progress is not None:
             progress.update(1)
         reset = torch.zeros_like(reset)
-        positions.append(where())
+        positions.append(where(env.pos))
+        goals.append(where(env.goal))
         active.append(env.active[0, :n].cpu().numpy())
         if bool(info["done"][0]):
             ep = info["episode"]
             k = int((ep["env_ids"] == 0).nonzero()[0, 0])
             metrics = {key: float(v[k]) for key, v in ep.items() if key != "env_ids"}
             break
-    goal_rows, goal_cols = env.rowcol(env.goal[0, :n])
-    goals = np.stack([goal_rows.cpu().numpy(), goal_cols.cpu().numpy()], 1)
     return Episode(
         obstacles=env.layouts[0].obstacles,
         positions=np.stack(positions),
         active=np.stack(active),
-        goals=goals,
+        goals=np.stack(goals),
         metrics=metrics,
         memories=np.stack(memories) if memories else None,
     )

@@ -11,9 +11,8 @@ from ..envs.grid import GridEnv
 from ..envs.layout import make_layout
 from ..eval.runner import episode_seed, policy_act_fn, scripted_act_fn
 from ..eval.suites import Case
-from ..tasks import ENGINE_SETTINGS, test_episode_steps
-from ..tasks.bottleneck import bottleneck_layout
-from ..tasks.crowd import crowd_layout
+from ..tasks import ENGINE_SETTINGS, MAP_SETS, case_layout, engine_settings, test_episode_steps
+from ..tasks.crowd import crowd_episode_steps
 from .record import Episode, record_episode
 
 
@@ -29,17 +28,25 @@ def render_episode(
     torch_seed: int = 0,
     progress=None,
     agents: int = 2,
+    suite: str | None = None,
 ) -> Episode:
-    """``agents`` > 2: the crowded bottleneck of that many agents (``tasks/crowd.py``) instead."""
-    task = "crowd" if agents > 2 else "bottleneck"
+    """``agents`` > 2: the crowded bottleneck of that many agents (``tasks/crowd.py``) instead; ``suite``
+    a lifelong map set: its map ``seed`` (the warehouse: its environment seed) with ``agents`` agents."""
+    task = MAP_SETS[suite].task if suite else ("crowd" if agents > 2 else "bottleneck")
     if map_text is not None:
-        layout = make_layout(map_text, max_episode_steps=max_steps or 256)
-    elif task == "crowd":
-        layout = crowd_layout(length, agents, seed, max_steps)
+        case = Case(length, seed, max_steps or 256, agents, task)
+        layout = make_layout(map_text, max_episode_steps=case.max_steps)
     else:
-        layout = bottleneck_layout(length, seed, max_steps or test_episode_steps(length))
-    env = GridEnv([layout], auto_reset=False, observation="srmt", **ENGINE_SETTINGS)
-    seeds = torch.tensor([episode_seed(Case(length, seed, layout.max_episode_steps, agents, task), torch_seed)])
+        if task.startswith("lifelong-"):
+            steps, length = max_steps or MAP_SETS[suite].episode_limit, 0
+        else:
+            limit = crowd_episode_steps(length, agents) if task == "crowd" else test_episode_steps(length)
+            steps = max_steps or limit
+        case = Case(length, seed, steps, agents, task)
+        layout = case_layout(case)
+    settings = ENGINE_SETTINGS if map_text is not None else engine_settings(task)
+    env = GridEnv([layout], auto_reset=False, observation="srmt", **settings)
+    seeds = torch.tensor([episode_seed(case, torch_seed)])
     if policy is not None:
         act = policy_act_fn(policy, greedy, seeds)
         state = policy.initial_state(1, env.N)

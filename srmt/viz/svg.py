@@ -33,15 +33,20 @@ def episode_svg(ep: Episode, cell: int = 20, seconds_per_step: float = 0.25, tit
             out.append(f'<rect x="{c * cell}" y="{top + r * cell}" width="{cell}" height="{cell}" fill="{fill}" '
                        f'stroke="#d0d3d4" stroke-width="0.5"/>')  # fmt: skip
     radius = cell * 0.38
-    for i, (gr, gc) in enumerate(ep.goals):
-        cx, cy = gc * cell + cell / 2, top + gr * cell + cell / 2
-        out.append(f'<circle cx="{cx}" cy="{cy}" r="{radius}" fill="none" stroke="{colour(i)}" stroke-width="2.5"/>')
 
     def animate(attr: str, values: list) -> str:
         joined = ";".join(str(v) for v in values)
         return (f'<animate attributeName="{attr}" values="{joined}" dur="{dur:.3f}s" calcMode="discrete" '
                 f'repeatCount="indefinite"/>')  # fmt: skip
 
+    for i in range(ep.goals.shape[1]):
+        xs = [int(c) * cell + cell / 2 for c in ep.goals[:, i, 1]]
+        ys = [top + int(r) * cell + cell / 2 for r in ep.goals[:, i, 0]]
+        circle = f'<circle cx="{xs[0]}" cy="{ys[0]}" r="{radius}" fill="none" stroke="{colour(i)}" stroke-width="2.5"'
+        if len(set(zip(xs, ys))) == 1:  # a goal that never moves needs no animation
+            out.append(circle + "/>")
+        else:  # lifelong: the goal moves on when the agent reaches it
+            out += [circle + ">", animate("cx", xs), animate("cy", ys), "</circle>"]
     for i in range(ep.positions.shape[1]):
         xs = [int(c) * cell + cell / 2 for c in ep.positions[:, i, 1]]
         ys = [top + int(r) * cell + cell / 2 for r in ep.positions[:, i, 0]]
