@@ -193,8 +193,11 @@ def test_eval_keeps_the_previous_results_file_when_interrupted(tmp_path):
     (tmp_path / "r.json").write_text("[]")
     proc = subprocess.Popen([sys.executable, "-m", "srmt", "eval", "--checkpoint", str(CHECKPOINT), "--out", "r.json"],
                             cwd=tmp_path, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    time.sleep(4)
+    # Interrupt once episodes are running (not during start-up, which a loaded machine stretches).
+    seen, deadline = "", time.time() + 300
+    while "/580" not in seen and time.time() < deadline and proc.poll() is None:
+        seen += proc.stderr.read(1)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "Traceback" not in err
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in seen + err
     assert (tmp_path / "r.json").read_text() == "[]" and not list(tmp_path.glob("*.tmp"))
