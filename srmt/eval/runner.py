@@ -88,17 +88,22 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor, progress=None) -
     return results
 
 
-def _batches(cases: Sequence[Case], spread: float = 2.0) -> list[list[int]]:
+def _batches(cases: Sequence[Case], spread: float = 2.0, max_agents: int = 8192) -> list[list[int]]:
     """Case indices grouped by episode limit, each group's longest limit at most ``spread`` times its
     shortest: a batch steps until its longest episode ends, so short episodes must not wait for
-    corridors of 1000 cells (nor be padded to them)."""
-    order = sorted(range(len(cases)), key=lambda i: cases[i].max_steps)
+    corridors of 1000 cells (nor be padded to them). A batch holds at most ``max_agents`` agents (its
+    environments times the most agents of one): the engine's per-agent path fields are canvas-sized,
+    so 768 warehouse episodes of up to 192 agents in one batch would need gigabytes."""
+    order = sorted(range(len(cases)), key=lambda i: (cases[i].max_steps, cases[i].agents))
     batches: list[list[int]] = []
     for i in order:
-        if batches and cases[i].max_steps <= spread * cases[batches[-1][0]].max_steps:
-            batches[-1].append(i)
-        else:
-            batches.append([i])
+        if batches:
+            group = batches[-1]
+            widest = max(cases[i].agents, max(cases[j].agents for j in group))
+            if cases[i].max_steps <= spread * cases[group[0]].max_steps and widest * (len(group) + 1) <= max_agents:
+                group.append(i)
+                continue
+        batches.append([i])
     return batches
 
 
