@@ -173,17 +173,26 @@ def test_run_in_pogema_drives_the_real_environment_like_ours():
         assert float(ep[key][0]) == pytest.approx(value), key
 
 
-def test_lifelong_benchmark_cases_are_pogemas_episodes():
-    """A lifelong-mazes case: pogema, given the benchmark map and seed 0, places the same agents and
-    goals, and the episode's throughput is the same in both engines under the same actions."""
+@pytest.mark.parametrize(
+    "task, map_seed, agents, env_seed, steps",
+    [("lifelong-mazes", 5, 16, 0, 32), ("lifelong-warehouse", 0, 32, 0, 40), ("lifelong-warehouse", 7, 96, 7, 40)],
+)
+def test_lifelong_benchmark_cases_are_pogemas_episodes(task, map_seed, agents, env_seed, steps):
+    """A lifelong case (a maze with seed 0; the warehouse, a map listing its start and goal cells, with
+    its environment seed): pogema places the same agents and first goals, draws the same later goals,
+    and scores the same throughput under the same actions."""
     from srmt.tasks import Case, case_layout, eval_env
-    from srmt.tasks.benchmark_maps import benchmark_map, to_ascii
+    from srmt.tasks.benchmark_maps import WFI_WAREHOUSE, benchmark_map, to_ascii
 
-    case = Case(0, 5, 32, 16, "lifelong-mazes")
+    case = Case(0, map_seed, steps, agents, task)
     lay = case_layout(case)
-    maze = to_ascii(benchmark_map("validation-mazes-seed-005"))
-    gc = pogema.GridConfig(map=maze, num_agents=16, seed=0, on_target="restart", collision_system="soft",
-                           obs_radius=5, max_episode_steps=32)  # fmt: skip
+    grid = (
+        WFI_WAREHOUSE
+        if task == "lifelong-warehouse"
+        else to_ascii(benchmark_map(f"validation-mazes-seed-{map_seed:03d}"))
+    )
+    gc = pogema.GridConfig(map=grid, num_agents=agents, seed=env_seed, on_target="restart", collision_system="soft",
+                           obs_radius=5, max_episode_steps=steps)  # fmt: skip
     env = pogema.pogema_v0(grid_config=gc)
     env.reset()
     np.testing.assert_array_equal(lay.starts + 5, np.asarray(env.unwrapped.grid.positions_xy))
@@ -192,36 +201,8 @@ def test_lifelong_benchmark_cases_are_pogemas_episodes():
         np.testing.assert_array_equal(lay.goals[i, : len(seq)], np.asarray(seq))
     ours = eval_env([case], observation="pogema")
     ours.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(32):
-        actions = rng.integers(0, 5, size=16)
-        _, _, _, truncated, infos = env.step(actions.tolist())
-        _, _, _, _, info = ours.step(torch.as_tensor(actions)[None])
-    assert all(truncated)
-    assert float(info["episode"]["avg_throughput"][0]) == pytest.approx(infos[0]["metrics"]["avg_throughput"])
-
-
-@pytest.mark.parametrize("agents, seed", [(32, 0), (96, 7)])
-def test_warehouse_cases_are_pogemas_episodes(agents, seed):
-    """The warehouse (a map listing its start and goal cells): pogema places the same agents and first
-    goals, draws the same later goals, and scores the same throughput under the same actions."""
-    from srmt.tasks import Case, case_layout, eval_env
-    from srmt.tasks.benchmark_maps import WFI_WAREHOUSE
-
-    case = Case(0, seed, 40, agents, "lifelong-warehouse")
-    lay = case_layout(case)
-    gc = pogema.GridConfig(map=WFI_WAREHOUSE, num_agents=agents, seed=seed, on_target="restart",
-                           collision_system="soft", obs_radius=5, max_episode_steps=40)  # fmt: skip
-    env = pogema.pogema_v0(grid_config=gc)
-    env.reset()
-    np.testing.assert_array_equal(lay.starts + 5, np.asarray(env.unwrapped.grid.positions_xy))
-    ref = env.unwrapped.get_lifelong_targets_xy(ignore_borders=True)
-    for i, seq in enumerate(ref):
-        np.testing.assert_array_equal(lay.goals[i, : len(seq)], np.asarray(seq))
-    ours = eval_env([case], observation="pogema")
-    ours.reset()
-    rng = np.random.default_rng(seed)
-    for _ in range(40):
+    rng = np.random.default_rng(env_seed)
+    for _ in range(steps):
         actions = rng.integers(0, 5, size=agents)
         _, _, _, truncated, infos = env.step(actions.tolist())
         _, _, _, _, info = ours.step(torch.as_tensor(actions)[None])

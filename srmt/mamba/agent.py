@@ -16,7 +16,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ..models.config import ModelConfig
-from ..models.policy import NUM_ACTIONS, ActOutput
+from ..models.policy import NUM_ACTIONS, ActOutput, choose_actions
 from .config import MambaConfig
 from .networks import Actor, Critic, WorldModel, sample_categoricals
 
@@ -61,14 +61,5 @@ class MambaAgent(nn.Module):
     @torch.no_grad()
     def act(self, obs, state, reset, active, greedy: bool = False, generator=None, gumbel=None) -> ActOutput:
         feature, h, z = self.observe(obs, state, reset, active, mode=True)
-        log_probs = torch.log_softmax(self.actor(feature), -1)  # (B, N, 5)
-        if greedy:
-            action = log_probs.argmax(-1)
-        elif gumbel is not None:
-            action = (log_probs + gumbel).argmax(-1)
-        else:
-            B, N, A = log_probs.shape
-            action = torch.multinomial(log_probs.exp().reshape(B * N, A), 1, generator=generator).reshape(B, N)
-        value = self.critic(feature, active)
-        log_prob = log_probs.gather(-1, action[..., None]).squeeze(-1)
-        return ActOutput(action, log_prob, value, self.pack(h, z, action, active))
+        action, log_prob = choose_actions(self.actor(feature), greedy, generator, gumbel)
+        return ActOutput(action, log_prob, self.critic(feature, active), self.pack(h, z, action, active))

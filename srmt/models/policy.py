@@ -65,15 +65,7 @@ class ActorCritic(nn.Module):
         """Samples (or, ``greedy``, takes the most likely) actions. ``gumbel`` (B, N, 5) fixes the
         sample: argmax(logits + gumbel) is a draw from the policy (see ``eval/sampling.py``)."""
         logits, value, state = self(obs, state, reset, active)
-        log_probs = torch.log_softmax(logits, -1)  # (B, N, 5)
-        if greedy:
-            action = log_probs.argmax(-1)
-        elif gumbel is not None:
-            action = (log_probs + gumbel).argmax(-1)
-        else:
-            B, N, A = log_probs.shape
-            action = torch.multinomial(log_probs.exp().reshape(B * N, A), 1, generator=generator).reshape(B, N)
-        log_prob = log_probs.gather(-1, action[..., None]).squeeze(-1)
+        action, log_prob = choose_actions(logits, greedy, generator, gumbel)
         return ActOutput(action, log_prob, value, state)
 
     def evaluate(self, obs, actions, state, reset, active):
@@ -85,6 +77,21 @@ class ActorCritic(nn.Module):
         log_probs = torch.log_softmax(self.actor(y), -1)  # (T, B, N, 5)
         entropy = -(log_probs.exp() * log_probs).sum(-1)
         return log_probs.gather(-1, actions[..., None]).squeeze(-1), entropy, self.critic(y).squeeze(-1)
+
+
+def choose_actions(logits: torch.Tensor, greedy: bool = False, generator: torch.Generator | None = None,
+                   gumbel: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Actions from logits (B, N, 5): the most likely (``greedy``), argmax(log p + ``gumbel``) (a draw
+    fixed by the noise), or a draw from ``generator``; and their log-probabilities, each (B, N)."""
+    log_probs = torch.log_softmax(logits, -1)
+    if greedy:
+        action = log_probs.argmax(-1)
+    elif gumbel is not None:
+        action = (log_probs + gumbel).argmax(-1)
+    else:
+        B, N, A = log_probs.shape
+        action = torch.multinomial(log_probs.exp().reshape(B * N, A), 1, generator=generator).reshape(B, N)
+    return action, log_probs.gather(-1, action[..., None]).squeeze(-1)
 
 
 def parameter_count(module: nn.Module) -> int:
