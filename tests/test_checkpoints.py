@@ -38,6 +38,6 @@ def test_paper_regime_checkpoint_keeps_the_reference_behaviours_and_short_corrid
 def test_checkpoints_are_shipped():
     stems = {p.stem for p in SHIPPED}
     # one per core and finished reward from the reproduction grid (ours regime), and SRMT in the paper's
-    for reward in ("sparse", "moving_negative"):
+    for reward in ("sparse", "moving_negative", "directional"):
         assert {f"{core}-{reward}" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
     assert "srmt-sparse-paper" in stems
