@@ -481,6 +481,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     import os
 
+    code = _main(argv)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        # A torchrun process whose work is done and whose process group is destroyed can still abort in
+        # the interpreter's teardown ("terminate called without an active exception", from gloo's C++
+        # threads; seen in CI, about one run in ten under load): leave without the C++ destructors.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
+    import os
+
     from .runfolder import Interrupted
 
     args = build_parser().parse_args(argv)

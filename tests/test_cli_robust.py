@@ -191,8 +191,10 @@ def test_corrupt_newest_checkpoint_resumes_from_the_previous_one(tmp_path):
 
 def test_eval_keeps_the_previous_results_file_when_interrupted(tmp_path):
     (tmp_path / "r.json").write_text("[]")
-    proc = subprocess.Popen([sys.executable, "-m", "srmt", "eval", "--checkpoint", str(CHECKPOINT), "--out", "r.json"],
-                            cwd=tmp_path, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    # The checkpoint twice: a second pass of the 580 episodes is still to run when the first one's
+    # progress bar shows, however fast or loaded the machine.
+    proc = subprocess.Popen([sys.executable, "-m", "srmt", "eval", "--checkpoint", str(CHECKPOINT), str(CHECKPOINT),
+                             "--out", "r.json"], cwd=tmp_path, stderr=subprocess.PIPE, text=True)  # fmt: skip
     # Interrupt once episodes are running (not during start-up, which a loaded machine stretches).
     seen, deadline = "", time.time() + 300
     while "/580" not in seen and time.time() < deadline and proc.poll() is None:
