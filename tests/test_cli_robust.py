@@ -193,8 +193,11 @@ def test_eval_keeps_the_previous_results_file_when_interrupted(tmp_path):
     (tmp_path / "r.json").write_text("[]")
     # The checkpoint twice: a second pass of the 580 episodes is still to run when the first one's
     # progress bar shows, however fast or loaded the machine.
+    # SIGINT back to its default in the child: a test run started in the background of a script inherits
+    # SIGINT ignored, and Python then never turns it into KeyboardInterrupt (seen in a CI run).
     proc = subprocess.Popen([sys.executable, "-m", "srmt", "eval", "--checkpoint", str(CHECKPOINT), str(CHECKPOINT),
-                             "--out", "r.json"], cwd=tmp_path, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                             "--out", "r.json"], cwd=tmp_path, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     # Interrupt once episodes are running (not during start-up, which a loaded machine stretches).
     seen, deadline = "", time.time() + 300
     while "/580" not in seen and time.time() < deadline and proc.poll() is None:
