@@ -311,10 +311,10 @@ def _sweep(args: argparse.Namespace) -> int:
             raise ValueError(f"{what}: unknown {', '.join(map(str, bad)) or '(none given)'}; valid: {', '.join(valid)}")
         return values
 
-    from .config import REWARD_NAMES
+    from .config import ALGOS, REWARD_NAMES
 
-    algos = items(args.algos, "algos", ("ppo", "qplex", "mamba"))
-    cores = (list(_cores(args.cores)) if "ppo" in algos else []) + [a for a in ("qplex", "mamba") if a in algos]
+    algos = items(args.algos, "algos", ALGOS)
+    cores = (list(_cores(args.cores)) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
     rewards = items(args.rewards, "rewards", REWARD_NAMES)
     seeds = items(args.seeds, "seeds", None, int)
     regimes = items(args.regimes, "regimes", REGIMES)

@@ -104,7 +104,7 @@ class TrainConfig:
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {
-            "algo": ("ppo", "qplex", "mamba"),
+            "algo": ALGOS,
             "task": ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random"),
             "instances": ("fresh", "fixed"),
             "lr_schedule": ("kl_adaptive", "constant", "linear"),
@@ -158,6 +158,7 @@ def _fast(reward: str) -> TrainConfig:
     )
 
 
+ALGOS = ("ppo", "qplex", "mamba")  # PPO with any core, and the two external baselines
 # TrainConfig fields that are dataclasses of flags
 NESTED = {"model": ModelConfig, "qplex": QplexConfig, "mamba": MambaConfig}
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")

@@ -80,14 +80,13 @@ class PIBT:
         self.priority = np.where((pos == goal) | new_goal, self.tie, self.priority + 1)
         self.last_goal = goal.copy()
         b_ids, n_ids = np.nonzero(active)
-        fields = self.distances.get(b_ids, goal[b_ids, n_ids])
-        dist = {(int(b), int(n)): f for b, n, f in zip(b_ids, n_ids, fields)}
+        dist: dict[int, dict[int, np.ndarray]] = {}  # environment -> agent -> distance field of its goal
+        for b, n, field in zip(b_ids.tolist(), n_ids.tolist(), self.distances.get(b_ids, goal[b_ids, n_ids])):
+            dist.setdefault(b, {})[n] = field
         actions = np.zeros((env.B, env.N), dtype=np.int64)
         steps = (0, -env.W, env.W, -1, 1)
-        for b in np.unique(b_ids).tolist():
-            agents = [int(n) for n in np.nonzero(active[b])[0]]
-            fields = {n: dist[(b, n)] for n in agents}
-            target = pibt_step(pos[b], free[b], fields, agents, self.priority[b], self.rngs[b], steps)
+        for b, fields in dist.items():
+            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], self.rngs[b], steps)
             for i, c in target.items():
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)

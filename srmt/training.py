@@ -13,8 +13,6 @@ from torch import nn
 from .checkpoint import CheckpointError
 from .config import TrainConfig
 
-ALGOS = ("ppo", "qplex", "mamba")
-
 
 def method_name(cfg: TrainConfig) -> str:
     """The method's name in records and tables: QPLEX, or the PPO policy's core (SRMT, RMT, ...)."""

@@ -96,14 +96,16 @@ def _batches(cases: Sequence[Case], spread: float = 2.0, max_agents: int = 8192)
     so 768 warehouse episodes of up to 192 agents in one batch would need gigabytes."""
     order = sorted(range(len(cases)), key=lambda i: (cases[i].max_steps, cases[i].agents))
     batches: list[list[int]] = []
+    widest = 0  # the most agents of one case in the last batch
     for i in order:
-        if batches:
-            group = batches[-1]
-            widest = max(cases[i].agents, max(cases[j].agents for j in group))
-            if cases[i].max_steps <= spread * cases[group[0]].max_steps and widest * (len(group) + 1) <= max_agents:
-                group.append(i)
-                continue
-        batches.append([i])
+        n = cases[i].agents
+        fits = batches and cases[i].max_steps <= spread * cases[batches[-1][0]].max_steps
+        if fits and max(widest, n) * (len(batches[-1]) + 1) <= max_agents:
+            batches[-1].append(i)
+            widest = max(widest, n)
+        else:
+            batches.append([i])
+            widest = n
     return batches
 
 

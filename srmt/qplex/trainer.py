@@ -134,7 +134,6 @@ class QplexTrainer(Trainer):
             qplex_counters=torch.tensor(
                 [self.episodes, self.gradient_steps, self.credited, self.last_target_update, self.env_steps]
             ),  # fmt: skip
-            rng_collector=self.worker.generator.get_state() if hasattr(self, "worker") else None,
         )
         return payload
 
