@@ -3,7 +3,7 @@
 State lives on a flat *canvas* per environment: the map surrounded by POGEMA's artificial border
 (``obs_radius`` cells wide; the ring right outside the map is obstacle, the cells beyond it free, as
 POGEMA's ``empty_outside``), padded with obstacles to the largest map of the batch. Positions and
-goals are flat indices into that canvas, so a move is an addition and an observation window a gather.
+goals are flat indices into that canvas, so a move is an addition and an observation window S runs of S cells.
 
 Besides true positions the engine keeps POGEMA's *agent board* (``Grid.positions``), from which the
 agents channel of the observation is read. POGEMA updates it agent by agent in index order; under
@@ -92,13 +92,20 @@ class GridEnv:
         self.H, self.W = hmax + 2 * obs_radius, wmax + 2 * obs_radius
         self.cells = self.H * self.W
         self.moves = torch.tensor([dr * self.W + dc for dr, dc in MOVES], device=self.device)
-        d = torch.arange(-obs_radius, obs_radius + 1, device=self.device)
-        self.window = (d[:, None] * self.W + d[None, :]).reshape(-1)  # flat offsets of a window, row-major
-
         B, N, dev = self.B, self.N, self.device
-        # Obstacles and POGEMA's agent board side by side, so one gather reads both windows. Each
+        # Obstacles and POGEMA's agent board side by side, so one read takes both windows. Each
         # plane has one extra "sink" cell at the end: masked-out scatters write there; it stays 0.
-        self.planes = torch.zeros(B, 2, self.cells + 1, device=dev)
+        # Behind the planes, one window row of zeros that observations read for all-zero rows.
+        S = 2 * obs_radius + 1
+        plane = self.cells + 1
+        storage = torch.zeros(B * 2 * plane + S, device=dev)
+        self.planes = storage[: B * 2 * plane].view(B, 2, plane)
+        # Every run of S consecutive cells of the storage, as a row: a window is S of these rows.
+        self.rows = storage.as_strided((storage.numel() - S + 1, S), (1, 1))
+        self.zero_row = B * 2 * plane
+        d = torch.arange(-obs_radius, obs_radius + 1, device=dev)
+        self.window_rows = d * self.W - obs_radius  # (S,) first cell of each window row, from the centre
+        self.env_base = torch.arange(B, device=dev)[:, None] * (2 * plane)  # (B, 1) storage offset
         self.obstacles = self.planes[:, 0]
         self.obstacles[:, : self.cells] = 1.0
         self.board = self.planes[:, 1]

@@ -8,35 +8,63 @@ from collections.abc import Callable
 import torch
 
 
-def gather_windows(env, plane: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-    """Windows of ``plane`` (B, cells[+1]) around ``centres`` (B, N) -> (B, N, S*S)."""
-    idx = centres[:, :, None] + env.window  # (B, N, S*S)
-    B, N, SS = idx.shape
-    return plane.gather(1, idx.reshape(B, N * SS)).reshape(B, N, SS)
+def read_windows(env, row_starts: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """Window rows of the engine's storage: ``row_starts`` (..., R) storage offsets -> (..., R, S).
+
+    A window of S x S cells is S runs of S consecutive cells, so selecting whole rows reads S values
+    per index instead of one, which is what makes large observation radii cheap."""
+    S = 2 * env.r + 1
+    flat = row_starts.reshape(-1)
+    if out is None:
+        return env.rows.index_select(0, flat).view(*row_starts.shape, S)
+    return torch.index_select(env.rows, 0, flat, out=out.view(flat.numel(), S))
+
+
+def window_row_starts(env, plane: int, centres: torch.Tensor) -> torch.Tensor:
+    """(B, N) canvas cells -> (B, N, S) storage offsets of the window rows around them in ``plane``
+    (0 obstacles, 1 POGEMA's agent board)."""
+    return (env.env_base + plane * (env.cells + 1) + centres)[..., None] + env.window_rows
+
+
+def gather_windows(env, plane: int, centres: torch.Tensor) -> torch.Tensor:
+    """Windows of ``plane`` (0 obstacles, 1 board) around ``centres`` (B, N) -> (B, N, S*S)."""
+    B, N = centres.shape
+    return read_windows(env, window_row_starts(env, plane, centres)).view(B, N, -1)
+
+
+def goal_slot(env) -> torch.Tensor:
+    """(B, N): the window cell of each agent's goal, projected onto the window's edge when outside
+    (POGEMA's ``get_square_target``)."""
+    r, S = env.r, 2 * env.r + 1
+    dr = (env.goal // env.W - env.pos // env.W).clamp(-r, r) + r
+    dc = (env.goal % env.W - env.pos % env.W).clamp(-r, r) + r
+    return dr * S + dc
 
 
 def goal_marker(env) -> torch.Tensor:
-    """One-hot (B, N, S*S) at the agent's goal, projected onto the window's edge when outside
-    (POGEMA's ``get_square_target``)."""
-    r, S = env.r, 2 * env.r + 1
-    goal = env.goal
-    dr = (goal // env.W - env.pos // env.W).clamp(-r, r) + r
-    dc = (goal % env.W - env.pos % env.W).clamp(-r, r) + r
+    """One-hot (B, N, S*S) at the agent's goal (``goal_slot``)."""
+    S = 2 * env.r + 1
     out = torch.zeros(env.B, env.N, S * S, device=env.device)
-    return out.scatter_(2, (dr * S + dc)[..., None], 1.0)
+    return out.scatter_(2, goal_slot(env)[..., None], 1.0)
 
 
 def pogema_observation(env) -> torch.Tensor:
     """POGEMA's default observation: obstacles, agents (POGEMA's board), own goal marker."""
-    S, plane = 2 * env.r + 1, env.cells + 1
-    off = env.window
-    # One gather for all three channels: obstacles, board, and the board's (zero) sink for channel 2.
-    off3 = torch.stack([off, off + plane, off])  # (3, S*S)
-    idx = env.pos[:, :, None, None] + off3  # (B, N, 3, S*S)
-    idx[:, :, 2] = plane + env.cells
-    obs = env.planes.reshape(env.B, -1).gather(1, idx.reshape(env.B, -1)).reshape(env.B, env.N, 3, S * S)
-    obs[:, :, 2] = goal_marker(env)
-    return obs.reshape(env.B, env.N, 3, S, S)
+    B, N, S = env.B, env.N, 2 * env.r + 1
+    # All three channels in one row selection written straight into the output: obstacle rows,
+    # board rows, and rows of zeros for the goal channel, whose one marker is set afterwards.
+    starts = torch.cat(
+        [
+            window_row_starts(env, 0, env.pos),
+            window_row_starts(env, 1, env.pos),
+            torch.full((B, N, S), env.zero_row, device=env.device),
+        ],
+        dim=2,
+    )  # (B, N, 3*S)
+    obs = torch.empty(B, N, 3 * S * S, device=env.device)
+    read_windows(env, starts, out=obs)
+    obs.scatter_(2, (2 * S * S + goal_slot(env))[..., None], 1.0)
+    return obs.view(B, N, 3, S, S)
 
 
 OBSERVATIONS: dict[str, Callable] = {"pogema": pogema_observation}
@@ -75,8 +103,8 @@ def srmt_observation(env) -> torch.Tensor:
     S = 2 * env.r + 1
     obs = torch.stack(
         [
-            path_marker(env) - gather_windows(env, env.obstacles, env.pos),
-            gather_windows(env, env.board, env.pos),
+            path_marker(env) - gather_windows(env, 0, env.pos),
+            gather_windows(env, 1, env.pos),
             other_goals_marker(env),
         ],
         dim=2,
