@@ -53,14 +53,9 @@ def pogema_observation(env) -> torch.Tensor:
     B, N, S = env.B, env.N, 2 * env.r + 1
     # All three channels in one row selection written straight into the output: obstacle rows,
     # board rows, and rows of zeros for the goal channel, whose one marker is set afterwards.
-    starts = torch.cat(
-        [
-            window_row_starts(env, 0, env.pos),
-            window_row_starts(env, 1, env.pos),
-            torch.full((B, N, S), env.zero_row, device=env.device),
-        ],
-        dim=2,
-    )  # (B, N, 3*S)
+    rows = env.window_rows
+    starts = (env.env_base + env.pos)[..., None] + torch.cat([rows, rows + env.cells + 1, rows])  # (B, N, 3S)
+    starts[..., 2 * S :] = env.zero_row
     obs = torch.empty(B, N, 3 * S * S, device=env.device)
     read_windows(env, starts, out=obs)
     obs.scatter_(2, (2 * S * S + goal_slot(env))[..., None], 1.0)
