@@ -16,8 +16,13 @@ from torch import nn
 def softmax_last(x: torch.Tensor) -> torch.Tensor:
     """Softmax over the last axis, written out. ATen's CPU softmax is slow on short last axes: 6x
     slower than these four ops on (1024, 4, 2, 10) scores (measured, 2 threads). The max is a
-    constant shift of the scores, so it needs no gradient."""
-    e = (x - x.amax(-1, keepdim=True).detach()).exp()
+    constant shift of the scores, so it needs no gradient.
+
+    The shifted scores are clamped at -80 before ``exp``: on x86 CPUs ``exp`` of an input below about
+    -87.3 (a subnormal or zero result, which every masked score gives) takes a slow path, 40-100x
+    slower per element (measured). e^-80 is 1.8e-35, so a clamped score's weight stays below float32's
+    resolution next to the row's largest weight (1), and masked scores still contribute nothing."""
+    e = (x - x.amax(-1, keepdim=True).detach()).clamp(min=-80.0).exp()
     return e / e.sum(-1, keepdim=True)
 
 
