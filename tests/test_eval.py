@@ -113,7 +113,11 @@ def test_records_report_and_plots(tmp_path):
     text = markdown_report(records, ("SRMT", "RMT"))
     assert "SRMT CSR" in text and "RMT CSR" in text and "Wilcoxon" in text and "| all |" in text
     assert text.count("### ") == 1 and "Random CSR" in text  # a scripted floor joins the reward's table
-    assert paired_test(records, "SRMT", "RMT")["pairs"] == 20
+    test = paired_test(records, "SRMT", "RMT")
+    assert test["pairs"] == 20
+    # the direction: SRMT's episodes (p = 0.9) ahead of RMT's (p = 0.5), means over seeds then episodes
+    srmt = np.mean([r["metrics"]["CSR"] for r in records if r["algorithm"] == "SRMT"])
+    assert test["mean_a"] == pytest.approx(srmt) and test["mean_a"] > test["mean_b"]
     paths = bars_by_reward(records, tmp_path / "fig") + generalisation(records, tmp_path / "fig")
     assert all(p.exists() and p.stat().st_size > 1000 for p in paths)
 

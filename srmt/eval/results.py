@@ -133,7 +133,8 @@ def paired_test(records: list[dict], a: str, b: str, metric: str = "CSR") -> dic
     common = sorted(set(cells[a]) & set(cells[b]))
     xa = [float(np.mean(cells[a][k])) for k in common]
     xb = [float(np.mean(cells[b][k])) for k in common]
-    return {"a": a, "b": b, "metric": metric, "pairs": len(common), **wilcoxon(xa, xb)}
+    means = {"mean_a": float(np.mean(xa)) if xa else float("nan"), "mean_b": float(np.mean(xb)) if xb else float("nan")}
+    return {"a": a, "b": b, "metric": metric, "pairs": len(common), **means, **wilcoxon(xa, xb)}
 
 
 def tables(summary: dict) -> list[tuple[str, list[tuple[str, str]]]]:
@@ -200,6 +201,7 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
         t = paired_test(records, compare[0], compare[1], metric)
         lines.append(
             f"Wilcoxon signed-rank, {t['a']} vs {t['b']} on {t['metric']} over {t['pairs']} paired episodes "
-            f"({t['n']} non-tied): W = {t['statistic']:.1f}, p = {t['pvalue']:.3g}.\n"
+            f"({t['n']} non-tied): W = {t['statistic']:.1f}, p = {t['pvalue']:.3g}; means over those episodes "
+            f"{t['mean_a']:.3f} ({t['a']}) and {t['mean_b']:.3f} ({t['b']}).\n"
         )
     return "\n".join(lines)
