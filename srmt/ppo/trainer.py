@@ -208,9 +208,13 @@ class Trainer:
         return {k: v / n for k, v in sums.items()}
 
     @torch.no_grad()
-    def _kl_after_update(self, r: Rollout, max_envs: int = 64) -> float:
-        """KL(rollout policy || updated policy) on up to ``max_envs`` whole environments. Measured after
-        the optimiser steps: during a single epoch's first minibatch the two policies are the same."""
+    def _kl_after_update(self, r: Rollout, max_agents: int = 128) -> float:
+        """KL(rollout policy || updated policy) on the first whole environments (by global index) that
+        hold up to ``max_agents`` agent slots: 64 environments of the Bottleneck, 2 of a 64-agent
+        lifelong batch, so the estimate rests on the same number of agent-steps everywhere and costs
+        one extra forward pass of a few environments, not of the whole rollout. Measured after the
+        optimiser steps: during a single epoch's first minibatch the two policies are the same."""
+        max_envs = max(1, max_agents // self.env.N)
         first = self.env.env_offset
         ids = torch.arange(max(0, min(max_envs - first, self.env.B)), device=self.device)  # global index < max_envs
         logp, _, _ = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids], r.reset[:, ids],
