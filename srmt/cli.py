@@ -196,6 +196,27 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _curves(args: argparse.Namespace) -> int:
+    import json
+
+    from .eval.plots import learning_curves
+
+    check_writable(Path(args.out), "out")
+    summaries = []
+    for name in args.summaries:
+        try:
+            summary = json.loads(Path(name).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"summaries: cannot read {name}: {e}") from None
+        if not isinstance(summary, dict) or "reward" not in summary or "algorithm" not in summary:
+            raise ValueError(f"summaries: {name} is not a sweep run summary (summary/<run>.json)")
+        if not args.regime or summary.get("regime") == args.regime:
+            summaries.append(summary)
+    for path in learning_curves(summaries, args.out, args.metric):
+        print(path)
+    return 0
+
+
 def _records(args: argparse.Namespace) -> list[dict]:
     """The records of ``args.results``, kept to ``--reward``/``--regime`` when given."""
     from .eval.results import read_results
@@ -410,7 +431,13 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", default="figures", help="folder for the figures")
     plot.add_argument("--reward", help="only the records of this training reward (and the scripted floors)")
     plot.add_argument("--regime", help="only the records of this sweep regime (ours, paper)")
+    curves = sub.add_parser("curves", help="learning curves (training-map evaluations) from sweep summaries")
+    curves.add_argument("summaries", nargs="+", help="a sweep's summary/<run>.json files")
+    curves.add_argument("--out", default="figures", help="folder for the figure")
+    curves.add_argument("--metric", default="CSR", help="CSR, ISR, or throughput for lifelong runs")
     plot.set_defaults(func=_plot)
+    curves.add_argument("--regime", help="only the runs of this sweep regime (ours, paper, crowd)")
+    curves.set_defaults(func=_curves)
     ren = sub.add_parser("render", help="an animated episode as SVG or GIF")
     ren.add_argument("--checkpoint", help="run folder or checkpoint file")
     ren.add_argument("--scripted", choices=["path_following", "pibt", "random"], help="a scripted baseline instead")

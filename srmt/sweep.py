@@ -152,6 +152,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         for c, m in zip(cases, results)
     ]
     write_results(records, out / "records" / f"{spec.name}.json", indent=None)
+    curve = learning_curve(folder)
     summary = {
         **spec.__dict__,
         "name": spec.name,
@@ -161,7 +162,8 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         "train_wall_s": round(train_s, 1),
         "eval_wall_s": round(eval_s, 1),
         "best_train_map_score": list(trainer.best),
-        "first_train_map_csr_0.9_at": first_solved_at(folder),
+        "first_train_map_csr_0.9_at": first_solved_at(curve),
+        "train_map_curve": curve,
         "best_checkpoint_update": int(data["update"]),
         **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in ("CSR", "ISR", "SoC")},
     }
@@ -169,13 +171,27 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     return summary
 
 
-def first_solved_at(folder: Path, threshold: float = 0.9) -> int | None:
-    """Agent-steps at the first training-map evaluation with CSR >= threshold (from the run's log)."""
+EVAL_PREFIX = "charts/eval_"
+
+
+def learning_curve(folder: Path) -> dict[str, list[float]]:
+    """The run's training-map evaluations from its log: ``agent_steps`` and one list per evaluated
+    metric (CSR and ISR; throughput for lifelong runs), in the order they ran."""
     from .runlog import read_log
 
-    for r in read_log(folder):
-        if r.get("charts/eval_CSR", -1.0) >= threshold:
-            return int(r["agent_steps"])
+    rows = [r for r in read_log(folder) if any(k.startswith(EVAL_PREFIX) for k in r)]
+    metrics = sorted({k[len(EVAL_PREFIX) :] for r in rows for k in r if k.startswith(EVAL_PREFIX)})
+    curve: dict[str, list[float]] = {"agent_steps": [int(r["agent_steps"]) for r in rows]}
+    for m in metrics:
+        curve[m] = [round(float(r.get(EVAL_PREFIX + m, float("nan"))), 4) for r in rows]
+    return curve
+
+
+def first_solved_at(curve: dict[str, list[float]], threshold: float = 0.9) -> int | None:
+    """Agent-steps at the first training-map evaluation with CSR >= threshold."""
+    for steps, csr in zip(curve["agent_steps"], curve.get("CSR", [])):
+        if csr >= threshold:
+            return int(steps)
     return None
 
 

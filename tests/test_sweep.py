@@ -122,3 +122,30 @@ def test_ship_best_takes_the_best_training_map_score_and_the_lowest_seed_on_ties
     shipped = ship_best(specs, tmp_path / "out", tmp_path / "work", tmp_path / "ckpt")
     assert [p.name for p in shipped] == ["gru-sparse.pt"]  # rmt has an unfinished seed: nothing shipped
     assert load_checkpoint(shipped[0])["seed"] == 2
+
+
+def test_learning_curve_reads_the_evaluations_and_gives_the_first_solved_step(tmp_path):
+    from srmt.sweep import first_solved_at, learning_curve
+
+    rows = [{"update": 1, "agent_steps": 100, "charts/CSR": 0.5},  # a training-log row, no evaluation
+            {"update": 2, "agent_steps": 200, "charts/eval_CSR": 0.25, "charts/eval_ISR": 0.5},
+            {"update": 3, "agent_steps": 300, "charts/eval_CSR": 0.95, "charts/eval_ISR": 1.0},
+            {"update": 4, "agent_steps": 400, "charts/eval_CSR": 0.5, "charts/eval_ISR": 0.75}]  # fmt: skip
+    (tmp_path / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    curve = learning_curve(tmp_path)
+    assert curve == {"agent_steps": [200, 300, 400], "CSR": [0.25, 0.95, 0.5], "ISR": [0.5, 1.0, 0.75]}
+    assert first_solved_at(curve) == 300 and first_solved_at(curve, 0.99) is None
+
+
+def test_curves_command_plots_summaries_and_refuses_other_files(tmp_path):
+    for seed, csr in ((1, [0.0, 1.0]), (2, [0.5, 0.75, 1.0])):
+        steps = [100 * (i + 1) for i in range(len(csr))]
+        summary = {"reward": "sparse", "algorithm": "SRMT", "regime": "ours",
+                   "train_map_curve": {"agent_steps": steps, "CSR": csr}}  # fmt: skip
+        (tmp_path / f"s{seed}.json").write_text(json.dumps(summary))
+    ok = srmt("curves", "s1.json", "s2.json", "--out", "fig", cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "fig" / "learning_curves_CSR.png").stat().st_size > 1000
+    (tmp_path / "records.json").write_text("[]")
+    bad = srmt("curves", "records.json", "--out", "fig", cwd=tmp_path)
+    assert bad.returncode != 0 and "not a sweep run summary" in bad.stderr and "Traceback" not in bad.stderr

@@ -81,3 +81,36 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
         row_axes[0].legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, Path(out), "crowd_scores_by_agents" if crowd else "fig3_generalisation")
+
+
+def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR") -> list[Path]:
+    """Training-map ``metric`` against agent-steps from sweep summaries (their ``train_map_curve``):
+    one panel per reward, per method a thin line for every seed and a thick one for the mean over the
+    seeds. A run that stopped early keeps its last value to the longest run's end (the early-stopping
+    rule ends a run only once it is solved), so the mean is over the same seeds at every step."""
+    import numpy as np
+
+    runs = [s for s in summaries if s.get("train_map_curve", {}).get(metric)]
+    if not runs:
+        raise ValueError(f"curves: no summary holds a training-map {metric} curve")
+    rewards = sorted({s["reward"] for s in runs})
+    fig, axes = plt.subplots(1, len(rewards), figsize=(4.6 * len(rewards), 3.6), squeeze=False)
+    end = max(s["train_map_curve"]["agent_steps"][-1] for s in runs)
+    grid = np.linspace(0, end, 200)
+    for ax, reward in zip(axes[0], rewards):
+        for method in sorted({s["algorithm"] for s in runs if s["reward"] == reward}):
+            seeds = [s["train_map_curve"] for s in runs if s["reward"] == reward and s["algorithm"] == method]
+            # the value of the latest evaluation at or before each grid step (0 before the first)
+            held = [np.array([0.0, *c[metric]])[np.searchsorted(c["agent_steps"], grid, side="right")] for c in seeds]
+            (line,) = ax.plot(grid, np.mean(held, axis=0), lw=2, label=f"{method} ({len(seeds)})")
+            for h in held:
+                ax.plot(grid, h, lw=0.6, alpha=0.35, color=line.get_color())
+        ax.set_title(f"reward {reward}")
+        ax.set_xlabel("agent-steps")
+        if metric in ("CSR", "ISR"):
+            ax.set_ylim(-0.03, 1.03)
+        ax.set_ylabel(f"training-map {metric}")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Training-map {metric} during training (sampled evaluations; thin lines: seeds)")
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    return _save(fig, Path(out), f"learning_curves_{metric}")
