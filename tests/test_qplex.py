@@ -136,8 +136,14 @@ def test_target_networks_copy_every_interval_of_episodes(tmp_path):
 
     trainer.update_targets()
     assert same()
+    batch = trainer.replay.sample(8, trainer.sampler)
+    assert trainer.td_loss(batch)[1]["target_dueling"] == 0.0  # same networks: the argmaxes agree
     trainer._gradient_step()
     assert not same()  # learning moves the online networks only
+    with torch.no_grad():
+        for p in trainer.policy.q.parameters():
+            p.add_(torch.randn_like(p))  # online argmaxes now differ from the target's
+    assert trainer.td_loss(batch)[1]["target_dueling"] < 0.0  # sum_i lambda_i A_i, never positive
 
 
 def corridor_success(policy) -> float:

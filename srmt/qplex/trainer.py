@@ -103,13 +103,19 @@ class QplexTrainer(Trainer):
             chooser = q_all[1:] if cfg.qplex.double_q else q_next
             best = chooser.argmax(-1)  # (T, B, N)
             best_q = q_next.gather(-1, best[..., None]).squeeze(-1)
-            target = self.target_mixer(flat(best_q), flat(q_next.max(-1).values), flat(states[1:]), flat(best),
+            next_max = flat(q_next.max(-1).values)
+            target = self.target_mixer(flat(best_q), next_max, flat(states[1:]), flat(best),
                                        flat(alive[1:])).reshape(T1 - 1, B)  # fmt: skip
             y = batch["reward"] + cfg.gamma * (~batch["terminal"]).float() * target
+            # The dueling part of the target, sum_i lambda_i A_i <= 0: non-zero wherever the online
+            # network's argmax (double Q) is not the target network's. Logged to watch its bias.
+            values = (self.target_mixer.transform(next_max, flat(states[1:])) * flat(alive[1:])).sum(-1)
+            dueling = target - values.reshape(T1 - 1, B)
         mask = batch["mask"].float()
         loss = (((q_tot - y) * mask) ** 2).sum() / mask.sum()
         n = float(mask.sum())
-        return loss, {"q_taken": float((q_tot.detach() * mask).sum()) / n, "target": float((y * mask).sum()) / n}
+        mean = lambda x: float((x * mask).sum()) / n  # noqa: E731
+        return loss, {"q_taken": mean(q_tot.detach()), "target": mean(y), "target_dueling": mean(dueling)}
 
     def _gradient_step(self) -> dict[str, float]:
         loss, logged = self.td_loss(self.replay.sample(self.cfg.qplex.batch_episodes, self.sampler))
