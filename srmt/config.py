@@ -191,9 +191,13 @@ def _qplex(reward: str) -> TrainConfig:
     # One gradient step per 8 collected episodes, not PyMARL's one per episode: a Bottleneck episode is
     # 512 steps (SMAC's are ~50-150), and a step on 32 of them takes about a second on a CPU core, so
     # PyMARL's ratio would make one 2e7 run last ~8 hours. Each stored step is still replayed ~4 times.
+    # The target networks are copied every 1600 episodes, so that a copy comes after 200 gradient steps
+    # as in PyMARL (one step per episode, a copy every 200 episodes); copying every 200 episodes here
+    # left 25 gradient steps per copy (the first seed-1 runs, kept in docs/results/qplex-target200/).
     return TrainConfig(algo="qplex", reward=reward, num_envs=32, rollout=64, lr=5e-4, lr_schedule="constant",
                        gamma=0.99, max_grad_norm=10.0, log_every=10, checkpoint_every=50, eval_every=100,
-                       model=ModelConfig(core="gru"), qplex=QplexConfig(episodes_per_update=8))  # fmt: skip
+                       model=ModelConfig(core="gru"),
+                       qplex=QplexConfig(episodes_per_update=8, target_update_episodes=1600))  # fmt: skip
 
 
 for _r in REWARD_NAMES:
