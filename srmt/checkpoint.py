@@ -23,11 +23,18 @@ def checkpoint_path(directory: Path, update: int) -> Path:
     return directory / f"ckpt_{update:012d}.pt"
 
 
+def checkpoint_update(path: Path) -> int:
+    """The update number in a numbered checkpoint's name (``ckpt_<update>.pt``)."""
+    match = _NAME.match(path.name)
+    if match is None:
+        raise ValueError(f"checkpoint: {path.name} is not named ckpt_<update>.pt")
+    return int(match.group(1))
+
+
 def list_checkpoints(directory: Path) -> list[Path]:
     if not directory.is_dir():
         return []
-    found = [p for p in directory.iterdir() if _NAME.match(p.name)]
-    return sorted(found, key=lambda p: int(_NAME.match(p.name).group(1)))
+    return sorted((p for p in directory.iterdir() if _NAME.match(p.name)), key=checkpoint_update)
 
 
 def save_checkpoint(directory: Path, update: int, payload: dict[str, Any], keep: int, name: str = "") -> Path:

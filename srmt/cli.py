@@ -360,7 +360,9 @@ def _sweep(args: argparse.Namespace) -> int:
     check_writable(out, "out")
     check_writable(work, "work")
     write_progress(out, specs)
-    failed = run_sweep(specs, out, work, args.jobs, total)
+    if not args.park_every > 0:
+        raise ValueError(f"park-every: must be more than 0 seconds, got {args.park_every}")
+    failed = run_sweep(specs, out, work, args.jobs, total, args.park_every)
     if args.ship and failed == 0:
         for path in ship_best(specs, out, work, Path(args.ship)):
             print(f"shipped {path}", file=sys.stderr)
@@ -469,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     qs.add_argument("--seed", type=int, default=1)
     qs.add_argument("--eval-every", type=int, default=100, help="updates between evaluations on the training maps")
     qs.set_defaults(func=_quickstart)
-    from .sweep import REGIME_DOCS, STOP_WHEN_SOLVED
+    from .sweep import PARK_EVERY_S, REGIME_DOCS, STOP_WHEN_SOLVED
 
     regimes = "; ".join(f"{k}: {v}" for k, v in REGIME_DOCS.items())
     sw = sub.add_parser(
@@ -493,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", default="sweeps/fig2", help="records, summaries and progress.md (commit these)")
     sw.add_argument("--work", help="run folders (default runs/sweeps/<name of --out>)")
     sw.add_argument("--dry-run", action="store_true", help="print the grid and an estimated time, run nothing")
+    sw.add_argument("--park-every", type=float, default=PARK_EVERY_S, metavar="SECONDS",
+                    help="how often the running runs' newest checkpoints are copied into OUT/inflight (commit "
+                    "it: a sweep continued on another machine resumes them from there)")  # fmt: skip
     sw.add_argument(
         "--ship",
         metavar="DIR",

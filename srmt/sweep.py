@@ -4,8 +4,10 @@ suite. Re-running the same command skips finished runs and resumes killed ones.
 
 Layout: ``--work`` holds the run folders (checkpoints, logs: not for git); ``--out`` holds what is
 worth committing: ``records/<run>.json`` (the test-suite records of each finished run, field
-``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished) and
-``progress.md`` (a table of the whole grid).
+``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished),
+``progress.md`` (a table of the whole grid) and ``inflight/<run>/``: every few minutes the newest
+checkpoint, best policy and log of each running run are parked there, so that a sweep continued on
+another machine (from a clone of what was committed) resumes them instead of starting them again.
 
 The external baselines (``--algos qplex,mamba``) join the grid as one more "core" each, named ``qplex``
 and ``mamba``: their ``qplex-<reward>`` and ``mamba-small-<reward>`` presets in every regime (the full-size
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -43,6 +46,8 @@ BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small
 STOP_WHEN_SOLVED = 5
 EVAL_EVERY_AGENT_STEPS = 409_600
 TOTAL_STEPS = 20_000_000
+PARK_EVERY_S = 300.0  # how often the running runs' newest checkpoints are copied into out/inflight
+PARKED_FILES = ("config.json", "log.jsonl", "best.pt", "sweep_wall_s.json")  # besides the newest checkpoint
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,10 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
 
     folder = work / spec.name
     cfg = regime_config(spec, total_steps, threads)
+    parked = out / "inflight" / spec.name
+    if not list_checkpoints(folder / "checkpoints") and list_checkpoints(parked / "checkpoints"):
+        unpark(parked, folder)
+        print(f"srmt sweep: {spec.name}: resuming from its parked checkpoint in {parked}", file=sys.stderr)
     resume = bool(list_checkpoints(folder / "checkpoints"))
     wall_file = folder / "sweep_wall_s.json"
     wall = json.loads(wall_file.read_text())["train_s"] if resume and wall_file.exists() else 0.0
@@ -168,7 +177,39 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in ("CSR", "ISR", "SoC")},
     }
     _write_json(out / "summary" / f"{spec.name}.json", summary)
+    shutil.rmtree(parked, ignore_errors=True)  # finished: nothing left to resume
     return summary
+
+
+def park(folder: Path, parked: Path, train_s: float) -> bool:
+    """Copies a running run's newest checkpoint, its best policy, config and log into ``parked``
+    (replacing the previous copy as a whole, so a reader never sees half of one). ``train_s``: its
+    training wall time so far. Returns False when there is no new checkpoint to park."""
+    from .checkpoint import list_checkpoints
+
+    checkpoints = list_checkpoints(folder / "checkpoints")
+    if not checkpoints or (parked / "checkpoints" / checkpoints[-1].name).exists():
+        return False
+    tmp, old = parked.with_name(parked.name + ".tmp"), parked.with_name(parked.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "checkpoints").mkdir(parents=True)
+    shutil.copyfile(checkpoints[-1], tmp / "checkpoints" / checkpoints[-1].name)  # written atomically by the run
+    for name in PARKED_FILES:
+        if (folder / name).exists():
+            shutil.copyfile(folder / name, tmp / name)
+    _write_json(tmp / "sweep_wall_s.json", {"train_s": round(train_s, 1)})
+    shutil.rmtree(old, ignore_errors=True)
+    if parked.exists():
+        os.replace(parked, old)
+    os.replace(tmp, parked)
+    shutil.rmtree(old, ignore_errors=True)
+    return True
+
+
+def unpark(parked: Path, folder: Path) -> None:
+    """Seeds an empty run folder from its parked copy (the run then resumes from that checkpoint)."""
+    shutil.rmtree(folder, ignore_errors=True)
+    shutil.copytree(parked, folder)
 
 
 EVAL_PREFIX = "charts/eval_"
@@ -238,6 +279,9 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
         s = finished(out, spec)
         if s is None:
             status = "running" if spec.name in running else "to do"
+            parked = _parked_update(out / "inflight" / spec.name)
+            if parked is not None:
+                status += f" (parked at update {parked:,})"
             rows.append(f"| {spec.name} | {status} | | | | | | |")
             continue
         done += 1
@@ -250,6 +294,14 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(head + "\n".join(rows) + "\n" + learning_speed_table(out, specs))
     return path
+
+
+def _parked_update(parked: Path) -> int | None:
+    """The update of a run's parked checkpoint, None if it has none."""
+    from .checkpoint import checkpoint_update, list_checkpoints
+
+    found = list_checkpoints(parked / "checkpoints")
+    return checkpoint_update(found[-1]) if found else None
 
 
 def learning_speed_table(out: Path, specs: list[RunSpec]) -> str:
@@ -275,9 +327,11 @@ def learning_speed_table(out: Path, specs: list[RunSpec]) -> str:
     return "\n".join(rows) + "\n"
 
 
-def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_steps: int | None) -> int:
-    """Runs every unfinished run of ``specs``, ``jobs`` processes at a time. Returns the number of
-    failed runs. SIGINT/SIGTERM stop the children (each checkpoints) and return."""
+def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_steps: int | None,
+              park_every: float = PARK_EVERY_S) -> int:  # fmt: skip
+    """Runs every unfinished run of ``specs``, ``jobs`` processes at a time, parking the running ones
+    every ``park_every`` seconds (``park``). Returns the number of failed runs. SIGINT/SIGTERM stop the
+    children (each checkpoints) and return."""
     from .threads import threads_per_job
 
     threads = threads_per_job(jobs)
@@ -286,6 +340,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
           f"{jobs} at a time with {threads} thread(s) each", file=sys.stderr)  # fmt: skip
     running: dict[str, tuple[subprocess.Popen, RunSpec, float]] = {}
     failed, walls, start = 0, [], time.perf_counter()
+    parked_at = time.perf_counter()
     stopping = {"signum": 0}
 
     def on_signal(signum, _frame):
@@ -307,6 +362,10 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 print(f"started  {spec.name}", file=sys.stderr, flush=True)
                 write_progress(out, specs, set(running))
             time.sleep(1.0)
+            if time.perf_counter() - parked_at >= park_every:
+                parked_at = time.perf_counter()
+                for name, (_, _, began) in running.items():
+                    _park_running(work / name, out / "inflight" / name, time.perf_counter() - began)
             for name, (proc, spec, began) in list(running.items()):
                 if proc.poll() is None:
                     continue
@@ -327,8 +386,9 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                       f"{s['agent_steps']:,} agent-steps, {took / 60:.1f} min  [{done}/{len(specs)} done, "
                       f"ETA {eta / 60:.0f} min]", file=sys.stderr, flush=True)  # fmt: skip
                 write_progress(out, specs, set(running))
-        for proc, _, _ in running.values():
-            proc.wait()
+        for name, (proc, _, began) in running.items():
+            proc.wait()  # stopped by a signal: each child wrote a checkpoint, which is parked now
+            _park_running(work / name, out / "inflight" / name, time.perf_counter() - began)
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -339,6 +399,17 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
               file=sys.stderr)  # fmt: skip
         return -stopping["signum"]
     return failed
+
+
+def _park_running(folder: Path, parked: Path, elapsed: float) -> None:
+    """``park`` for the sweep's loop: the run's earlier wall time plus this child's, and never an
+    exception (a failed copy is retried at the next round; the run itself goes on)."""
+    try:
+        wall_file = folder / "sweep_wall_s.json"
+        before = json.loads(wall_file.read_text())["train_s"] if wall_file.exists() else 0.0
+        park(folder, parked, before + elapsed)
+    except (OSError, ValueError, KeyError) as e:
+        print(f"srmt sweep: could not park {folder.name}: {e}", file=sys.stderr, flush=True)
 
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:

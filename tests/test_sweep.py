@@ -149,3 +149,27 @@ def test_curves_command_plots_summaries_and_refuses_other_files(tmp_path):
     (tmp_path / "records.json").write_text("[]")
     bad = srmt("curves", "records.json", "--out", "fig", cwd=tmp_path)
     assert bad.returncode != 0 and "not a sweep run summary" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
+    import shutil
+
+    from srmt.checkpoint import list_checkpoints
+    from srmt.runlog import read_log
+    from srmt.sweep import park, run_one
+    from srmt.training import make_trainer
+
+    spec, work, out = RunSpec("smoke", "sparse", "gru", 1), tmp_path / "work", tmp_path / "out"
+    first = make_trainer(regime_config(spec, 12800, threads=1), work / spec.name, progress=False)
+    first.run()  # the first half of a 25,600-step run, then "the machine goes away"
+    assert park(work / spec.name, out / "inflight" / spec.name, train_s=12.0)
+    assert not park(work / spec.name, out / "inflight" / spec.name, train_s=13.0)  # nothing new to park
+    before = read_log(work / spec.name)
+    shutil.rmtree(work)  # a fresh clone: only what was committed (out/) is there
+
+    summary = run_one(spec, work, out, 25600, threads=1)
+    assert summary["agent_steps"] == 25600 and summary["train_wall_s"] >= 12.0  # the parked time counts
+    after = read_log(work / spec.name)
+    assert after[: len(before)] == before and len(after) > len(before)  # continued, not restarted
+    assert list_checkpoints(work / spec.name / "checkpoints")
+    assert not (out / "inflight" / spec.name).exists()  # finished: the parked copy is gone
