@@ -336,7 +336,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
     algos = items(args.algos, "algos", ALGOS)
     cores = (list(_cores(args.cores)) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
-    rewards = items(args.rewards, "rewards", REWARD_NAMES)
+    rewards = items(args.rewards, "rewards", (*REWARD_NAMES, "follower"))  # follower: the lifelong regime's
     seeds = items(args.seeds, "seeds", None, int)
     regimes = items(args.regimes, "regimes", REGIMES)
     if args.jobs < 1:
@@ -471,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     qs.add_argument("--seed", type=int, default=1)
     qs.add_argument("--eval-every", type=int, default=100, help="updates between evaluations on the training maps")
     qs.set_defaults(func=_quickstart)
-    from .sweep import PARK_EVERY_S, REGIME_DOCS, STOP_WHEN_SOLVED
+    from .sweep import PARK_EVERY_S, REGIME_DOCS, REGIMES, STOP_WHEN_SOLVED
 
     regimes = "; ".join(f"{k}: {v}" for k, v in REGIME_DOCS.items())
     sw = sub.add_parser(
@@ -489,7 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--cores", default="srmt,rmt,attention,gru,empty", help="comma-separated (PPO's cores)")
     sw.add_argument("--rewards", default="sparse,moving_negative,directional", help="comma-separated")
     sw.add_argument("--seeds", default="1,2,3", help="training seeds, comma-separated")
-    sw.add_argument("--regimes", default="ours,paper", help="comma-separated: ours, paper, smoke")
+    sw.add_argument("--regimes", default="ours,paper", help=f"comma-separated: {', '.join(REGIMES)}")
     sw.add_argument("--jobs", type=int, default=2, help="runs at a time (threads are split between them)")
     sw.add_argument("--total-steps", type=int, help="agent-steps per run (default 20,000,000, the paper's)")
     sw.add_argument("--out", default="sweeps/fig2", help="records, summaries and progress.md (commit these)")

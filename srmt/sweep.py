@@ -29,12 +29,14 @@ from pathlib import Path
 
 from .config import TrainConfig, preset
 
-REGIMES = ("ours", "paper", "crowd", "smoke")
+REGIMES = ("ours", "paper", "crowd", "lifelong", "smoke")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours (SPEC 7): one fixed "
     "instance per environment; for the transformer cores a causal mask, detached memory, no memory reset in training",
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
+    "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
+    "follower, no early stop), tested on lifelong-mazes (the 128 validation mazes, 8-64 agents)",
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
@@ -45,6 +47,11 @@ BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small
 # apart (50 updates of 8192 in ours, 25 of 16384 in paper): 2M agent-steps of a solved task.
 STOP_WHEN_SOLVED = 5
 EVAL_EVERY_AGENT_STEPS = 409_600
+# Lifelong runs evaluate 8 training mazes x 64 agents x 512 steps at a time, so five times less often.
+LIFELONG_EVAL_EVERY_AGENT_STEPS = 2_048_000
+# The test suite of each regime, and for the smoke regime (which only tests the runner) the corridor
+# lengths of a custom suite instead of the 580 test episodes.
+TEST_SUITES = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None), "lifelong": ("lifelong-mazes", None)}
 TOTAL_STEPS = 20_000_000
 PARK_EVERY_S = 300.0  # how often the running runs' newest checkpoints are copied into out/inflight
 PARKED_FILES = ("config.json", "log.jsonl", "best.pt", "sweep_wall_s.json")  # besides the newest checkpoint
@@ -77,6 +84,17 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
         return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps, model=model)
     if spec.regime not in REGIMES:
         raise ValueError(f"regimes: unknown name {spec.regime!r}; valid: {', '.join(REGIMES)}")
+    if (spec.regime == "lifelong") != (spec.reward == "follower"):
+        raise ValueError(f"rewards: {spec.reward!r} in the {spec.regime} regime; lifelong runs train with the "
+                         "follower reward, and only they do")  # fmt: skip
+    if spec.regime == "lifelong":
+        if baseline:
+            raise ValueError(f"cores: {spec.core} has no lifelong preset; the lifelong regime trains the PPO cores")
+        base = preset("lifelong-mazes-small")
+        cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS,
+                      model=replace(base.model, core=spec.core))  # fmt: skip
+        every = max(1, round(LIFELONG_EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * cfg.agents * cfg.rollout)))
+        return replace(cfg, eval_every=every, stop_when_solved=0)  # no CSR: nothing is ever "solved"
     if baseline:  # one configuration of the baseline; the regime decides the task and the instances
         base = preset(baseline[0].format(spec.reward))
         base = replace(base, task="crowd", eval_seeds=2) if spec.regime == "crowd" else base
@@ -130,10 +148,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     finally:
         _write_json(wall_file, {"train_s": wall + time.perf_counter() - start})
     train_s = wall + time.perf_counter() - start
-    # The smoke regime only tests the runner: two short corridors instead of the 580 test episodes.
-    suite, lengths = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None)}.get(
-        spec.regime, ("bottleneck-test", None)
-    )
+    suite, lengths = TEST_SUITES.get(spec.regime, ("bottleneck-test", None))
     best = folder / "best.pt" if (folder / "best.pt").exists() else folder
     data = load_checkpoint(best)
     policy, _ = policy_from_checkpoint(data)
@@ -174,7 +189,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         "first_train_map_csr_0.9_at": first_solved_at(curve),
         "train_map_curve": curve,
         "best_checkpoint_update": int(data["update"]),
-        **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in ("CSR", "ISR", "SoC")},
+        **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in _test_metrics(results)},
     }
     _write_json(out / "summary" / f"{spec.name}.json", summary)
     shutil.rmtree(parked, ignore_errors=True)  # finished: nothing left to resume
@@ -210,6 +225,11 @@ def unpark(parked: Path, folder: Path) -> None:
     """Seeds an empty run folder from its parked copy (the run then resumes from that checkpoint)."""
     shutil.rmtree(folder, ignore_errors=True)
     shutil.copytree(parked, folder)
+
+
+def _test_metrics(results: list[dict]) -> tuple[str, ...]:
+    """CSR, ISR and SoC; lifelong episodes have throughput instead."""
+    return ("CSR", "ISR", "SoC") if results and "CSR" in results[0] else ("avg_throughput",)
 
 
 EVAL_PREFIX = "charts/eval_"
@@ -287,8 +307,12 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
         done += 1
         stop = " (stopped early)" if s["stopped_early"] else ""
         first = f"{s['first_train_map_csr_0.9_at']:,}" if s["first_train_map_csr_0.9_at"] is not None else "never"
+        if "test_CSR" in s:
+            scores = f"{s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f}"
+        else:  # lifelong: throughput, in the first score column
+            scores = f"throughput {s['test_avg_throughput']:.3f} | | "
         rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {s['train_wall_s'] / 60:.1f} min | {first} "
-                    f"| {s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f} |")  # fmt: skip
+                    f"| {scores} |")  # fmt: skip
     head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"
     path = out / "progress.md"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -311,7 +335,7 @@ def learning_speed_table(out: Path, specs: list[RunSpec]) -> str:
     groups: dict[tuple[str, str, str], list[dict]] = {}
     for spec in specs:
         s = finished(out, spec)
-        if s is not None:
+        if s is not None and "test_CSR" in s:  # lifelong runs have no CSR to reach
             groups.setdefault((spec.regime, spec.reward, spec.core), []).append(s)
     if not groups:
         return ""
@@ -414,15 +438,16 @@ def _park_running(folder: Path, parked: Path, elapsed: float) -> None:
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:
     """For every (reward, core) of the ``ours`` regime whose seeds have all finished, copies the best
-    seed's ``best.pt`` (highest training-map evaluation, CSR then ISR; ties: the lowest seed, never the
-    test suite) to ``into/<core>-<reward>.pt``. Returns the files written."""
+    seed's ``best.pt`` (highest training-map evaluation, CSR then ISR, or throughput for lifelong runs;
+    ties: the lowest seed, never the test suite) to ``into/<core>-<reward>.pt``; lifelong runs go to
+    ``into/<core>-lifelong-mazes.pt``. Returns the files written."""
     import shutil
 
     from .checkpoint import load_checkpoint
 
     groups: dict[tuple[str, str], list[RunSpec]] = {}
     for spec in specs:
-        if spec.regime == "ours":
+        if spec.regime in ("ours", "lifelong"):
             groups.setdefault((spec.reward, spec.core), []).append(spec)
     written = []
     for (reward, core), runs in groups.items():
@@ -432,7 +457,7 @@ def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[P
         scores = [(tuple(load_checkpoint(f)["best_score"]), -s.seed, f) for s, f in zip(runs, folders)]
         best = max(scores, key=lambda x: (x[0], x[1]))[2]
         into.mkdir(parents=True, exist_ok=True)
-        target = into / f"{core}-{reward}.pt"
+        target = into / (f"{core}-lifelong-mazes.pt" if reward == "follower" else f"{core}-{reward}.pt")
         shutil.copyfile(best, target)
         written.append(target)
     return written

@@ -8,6 +8,9 @@ import subprocess
 import sys
 import time
 
+import pytest
+
+from srmt.config import preset
 from srmt.sweep import RunSpec, grid, regime_config
 
 SWEEP = ["sweep", "--regimes", "smoke", "--cores", "srmt,gru", "--rewards", "sparse", "--seeds", "1,2", "--jobs", "2",
@@ -32,6 +35,18 @@ def test_paper_regime_applies_the_reference_behaviours():
     # one early-stopping rule for all, evaluations ~410k agent-steps apart in both regimes
     assert ours.stop_when_solved == paper.stop_when_solved > 0
     assert ours.eval_every * 512 * 16 == paper.eval_every * 1024 * 16
+
+
+def test_lifelong_regime_trains_the_cpu_preset_with_the_follower_reward_only():
+    cfg = regime_config(RunSpec("lifelong", "follower", "rmt", 2))
+    assert (cfg.task, cfg.reward, cfg.agents, cfg.model.core, cfg.seed) == ("lifelong-mazes", "follower", 64, "rmt", 2)
+    assert cfg.model.hidden == preset("lifelong-mazes-small").model.hidden and cfg.total_steps == 20_000_000
+    assert cfg.stop_when_solved == 0  # throughput has no "solved"
+    assert cfg.eval_every * cfg.num_envs * cfg.agents * cfg.rollout == 2_048_000  # 250 updates apart
+    for bad in (RunSpec("lifelong", "sparse", "srmt", 1), RunSpec("ours", "follower", "srmt", 1),
+                RunSpec("lifelong", "follower", "qplex", 1)):  # fmt: skip
+        with pytest.raises(ValueError, match="rewards|cores"):
+            regime_config(bad)
 
 
 def srmt(*args, cwd):

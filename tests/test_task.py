@@ -264,3 +264,12 @@ def test_path_cache_overflow_keeps_the_fields_it_needs():
     small.refresh(b[:4], n[:4])  # fills the cache
     small.refresh(b, n)  # overflows: must recompute the cached ones too
     assert torch.equal(small.next, full)
+
+
+def test_lifelong_training_map_evaluation_uses_training_maps_and_validation_length():
+    from srmt.tasks import train_map_cases
+
+    cases = train_map_cases("lifelong-mazes", 1, episode_steps=512)
+    assert [c.seed for c in cases] == list(range(128, 136))  # training mazes start at seed 128
+    assert {(c.max_steps, c.agents, c.task) for c in cases} == {(128, 64, "lifelong-mazes")}
+    assert {c.max_steps for c in train_map_cases("lifelong-random", 1, 512)} == {256}

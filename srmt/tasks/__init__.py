@@ -127,8 +127,13 @@ def train_map_cases(task: str, seeds: int, episode_steps: int) -> list[Case]:
     if task == "crowd":
         return [Case(L, s, episode_steps, n, "crowd") for n in CROWD_TRAIN_AGENTS for L in TRAIN_LENGTHS
                 for s in range(seeds)]  # fmt: skip
-    if task.startswith("lifelong-"):  # the first training maps (never the validation maps), 64 agents
-        return [Case(0, 128 + s, episode_steps, 64, task) for s in range(8 * seeds)]
+    if task.startswith("lifelong-"):
+        # The first training maps (never the validation maps), 64 agents, episodes as long as the
+        # benchmark's validation episodes of that map set (128 steps on mazes), not the training
+        # episodes: 8 environments make a small batch, slow per agent-step, and a throughput needs
+        # no long episode.
+        steps = MAP_SETS[task].episode_steps(0, 64) if task in MAP_SETS else episode_steps
+        return [Case(0, 128 + s, steps, 64, task) for s in range(8 * seeds)]
     return []
 
 
