@@ -235,16 +235,25 @@ def _test_metrics(results: list[dict]) -> tuple[str, ...]:
 EVAL_PREFIX = "charts/eval_"
 
 
+# Besides the evaluations, the state of the optimisation at each of them: the policy's entropy and
+# the learning rate (the KL-adaptive schedule moves it), which tell a run that stalled from one that
+# collapsed onto a deterministic policy.
+CURVE_TRAINING_KEYS = {"entropy": "losses/entropy", "lr": "charts/lr"}
+
+
 def learning_curve(folder: Path) -> dict[str, list[float]]:
-    """The run's training-map evaluations from its log: ``agent_steps`` and one list per evaluated
-    metric (CSR and ISR; throughput for lifelong runs), in the order they ran."""
+    """The run's training-map evaluations from its log: ``agent_steps``, one list per evaluated metric
+    (CSR and ISR; throughput for lifelong runs), and the entropy and learning rate logged with them,
+    in the order they ran."""
     from .runlog import read_log
 
     rows = [r for r in read_log(folder) if any(k.startswith(EVAL_PREFIX) for k in r)]
     metrics = sorted({k[len(EVAL_PREFIX) :] for r in rows for k in r if k.startswith(EVAL_PREFIX)})
+    keys = {m: EVAL_PREFIX + m for m in metrics}
+    keys.update({name: key for name, key in CURVE_TRAINING_KEYS.items() if any(key in r for r in rows)})
     curve: dict[str, list[float]] = {"agent_steps": [int(r["agent_steps"]) for r in rows]}
-    for m in metrics:
-        curve[m] = [round(float(r.get(EVAL_PREFIX + m, float("nan"))), 4) for r in rows]
+    for name, key in keys.items():
+        curve[name] = [float(f"{float(r[key]):.4g}") if key in r else None for r in rows]  # None: not logged
     return curve
 
 

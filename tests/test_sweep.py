@@ -143,12 +143,16 @@ def test_learning_curve_reads_the_evaluations_and_gives_the_first_solved_step(tm
     from srmt.sweep import first_solved_at, learning_curve
 
     rows = [{"update": 1, "agent_steps": 100, "charts/CSR": 0.5},  # a training-log row, no evaluation
-            {"update": 2, "agent_steps": 200, "charts/eval_CSR": 0.25, "charts/eval_ISR": 0.5},
-            {"update": 3, "agent_steps": 300, "charts/eval_CSR": 0.95, "charts/eval_ISR": 1.0},
+            {"update": 2, "agent_steps": 200, "charts/eval_CSR": 0.25, "charts/eval_ISR": 0.5, "charts/lr": 1e-3},
+            {"update": 3, "agent_steps": 300, "charts/eval_CSR": 0.95, "charts/eval_ISR": 1.0, "charts/lr": 1.5e-3,
+             "losses/entropy": 1.2345678},
             {"update": 4, "agent_steps": 400, "charts/eval_CSR": 0.5, "charts/eval_ISR": 0.75}]  # fmt: skip
     (tmp_path / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     curve = learning_curve(tmp_path)
-    assert curve == {"agent_steps": [200, 300, 400], "CSR": [0.25, 0.95, 0.5], "ISR": [0.5, 1.0, 0.75]}
+    assert curve["lr"][-1] is None  # a value missing from an evaluation's row stays a gap (JSON null)
+    assert {k: v for k, v in curve.items() if k not in ("lr", "entropy")} == {
+        "agent_steps": [200, 300, 400], "CSR": [0.25, 0.95, 0.5], "ISR": [0.5, 1.0, 0.75]}  # fmt: skip
+    assert curve["lr"][:2] == [1e-3, 1.5e-3] and curve["entropy"][1] == 1.235  # 4 significant digits
     assert first_solved_at(curve) == 300 and first_solved_at(curve, 0.99) is None
 
 
