@@ -116,10 +116,11 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.suites import parse_lengths, suite_cases
     from .ppo.trainer import resolve_device
     from .progress import progress_bar
+    from .tasks import suite_name
     from .training import method_name, policy_from_checkpoint
 
     lengths = parse_lengths(args.lengths) if args.lengths else None
-    suite = "custom" if lengths else args.suite
+    suite = "custom" if lengths else suite_name(args.suite)  # the benchmark's names are aliases
     cases = suite_cases(args.suite, lengths)
     ctx = distributed.from_environment()  # under torchrun the cases are split between the processes
     device = resolve_device(args.device, ctx.local_rank)
@@ -242,6 +243,7 @@ def _policy_of(checkpoint: str):
 
 def _render(args: argparse.Namespace) -> int:
     from .progress import progress_bar
+    from .tasks import suite_name
     from .viz.render import render_episode, write_episode
 
     if bool(args.checkpoint) == bool(args.scripted):
@@ -264,7 +266,7 @@ def _render(args: argparse.Namespace) -> int:
     with progress_bar(0, "render", unit="step") as bar:
         ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
                             map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar,
-                            agents=args.agents, suite=args.suite)  # fmt: skip
+                            agents=args.agents, suite=suite_name(args.suite) if args.suite else None)  # fmt: skip
     task = f"crowd N={args.agents}" if args.agents > 2 else "bottleneck"
     where = args.map or f"{task} L={args.length} seed={args.seed}"
     if args.suite:
@@ -373,6 +375,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .tasks import SUITE_ALIASES
+
     parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
@@ -411,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--suite", default="bottleneck-test",
                     help="bottleneck-test | bottleneck-train | bottleneck-quick | crowd-test | crowd-train | "
-                    "lifelong-mazes | lifelong-random | lifelong-warehouse")  # fmt: skip
+                    "lifelong-mazes | lifelong-random | lifelong-warehouse (or the benchmark's names "
+                    "validation-mazes, validation-random, wfi_warehouse)")  # fmt: skip
     ev.add_argument("--lengths", help="custom corridor lengths, e.g. 5,100,1000 (test seeds 0-9, limit 2L+100)")
     ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
     ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")
@@ -449,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--agents", type=int, default=2, help="more than 2: a crowded bottleneck with that many agents")
     ren.add_argument(
         "--suite",
-        choices=["lifelong-mazes", "lifelong-random", "lifelong-warehouse"],
+        choices=["lifelong-mazes", "lifelong-random", "lifelong-warehouse", *SUITE_ALIASES],
         help="a lifelong benchmark map instead: --seed is the map (the warehouse: the instance)",
     )
     ren.add_argument("--steps", type=int, help="episode limit (default: 2L + 100, or 256 with --map)")

@@ -273,3 +273,14 @@ def test_lifelong_training_map_evaluation_uses_training_maps_and_validation_leng
     assert [c.seed for c in cases] == list(range(128, 136))  # training mazes start at seed 128
     assert {(c.max_steps, c.agents, c.task) for c in cases} == {(128, 64, "lifelong-mazes")}
     assert {c.max_steps for c in train_map_cases("lifelong-random", 1, 512)} == {256}
+
+
+def test_the_benchmark_names_of_the_lifelong_sets_are_aliases():
+    from srmt.eval.suites import suite_cases
+    from srmt.tasks import map_set, suite_name
+
+    assert suite_cases("validation-mazes") == suite_cases("lifelong-mazes")
+    assert map_set("wfi_warehouse") is map_set("lifelong-warehouse")
+    assert suite_name("validation-random") == "lifelong-random" and suite_name("crowd-test") == "crowd-test"
+    with pytest.raises(ValueError, match="unknown name 'validation-maze'"):
+        suite_cases("validation-maze")

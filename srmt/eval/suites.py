@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ..tasks import MAP_SETS, TEST_SEEDS, Case, test_episode_steps
+from ..tasks import MAP_SETS, TEST_SEEDS, Case, suite_name, test_episode_steps
 
 __all__ = ["Case", "parse_lengths", "suite_cases"]
 
@@ -23,6 +23,6 @@ def suite_cases(name: str, lengths: Sequence[int] | None = None, seeds: Sequence
     """A named map set's cases, or the test protocol on custom ``lengths`` (name ``custom``)."""
     if lengths is not None:
         return [Case(int(L), int(s), test_episode_steps(int(L))) for L in lengths for s in seeds]
-    if name not in MAP_SETS:
+    if suite_name(name) not in MAP_SETS:
         raise ValueError(f"suite: unknown name {name!r}; valid: {', '.join(MAP_SETS)} (or --lengths)")
-    return MAP_SETS[name].cases()
+    return MAP_SETS[suite_name(name)].cases()

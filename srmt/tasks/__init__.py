@@ -59,8 +59,8 @@ __all__ = [  # the tasks' names that the rest of srmt uses, in one place
     "LIFELONG_SETTINGS", "MAP_SETS", "QUICK_LENGTHS", "TASKS", "TEST_LENGTHS", "TEST_SEEDS", "TRAIN_EPISODE_STEPS",
     "TRAIN_LENGTHS", "Case", "MapSet", "bottleneck_layout", "bottleneck_train_env", "case_layout", "corridor_train_env",
     "crowd_episode_steps", "crowd_layout", "crowd_train_env", "engine_settings", "eval_env", "lifelong_layout",
-    "lifelong_train_env", "make_train_env", "map_set", "task_radius", "test_episode_steps", "train_map_cases",
-    "WAREHOUSE_AGENTS", "warehouse_layout",
+    "lifelong_train_env", "make_train_env", "map_set", "suite_name", "task_radius", "test_episode_steps",
+    "train_map_cases", "SUITE_ALIASES", "WAREHOUSE_AGENTS", "warehouse_layout",
 ]  # fmt: skip
 
 
@@ -137,7 +137,19 @@ def train_map_cases(task: str, seeds: int, episode_steps: int) -> list[Case]:
     return []
 
 
+# The POGEMA benchmark's own names of its lifelong map sets.
+SUITE_ALIASES = {"validation-mazes": "lifelong-mazes", "validation-random": "lifelong-random",
+                 "wfi_warehouse": "lifelong-warehouse"}  # fmt: skip
+
+
+def suite_name(name: str) -> str:
+    """A map set's name here (``lifelong-mazes``) for it or its benchmark name (``validation-mazes``),
+    so that records always carry one name per set."""
+    return SUITE_ALIASES.get(name, name)
+
+
 def map_set(name: str) -> MapSet:
+    name = suite_name(name)
     if name not in MAP_SETS:
         raise ValueError(f"map set: unknown name {name!r}; valid: {', '.join(MAP_SETS)}")
     return MAP_SETS[name]
