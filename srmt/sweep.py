@@ -47,7 +47,8 @@ BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small
 # apart (50 updates of 8192 in ours, 25 of 16384 in paper): 2M agent-steps of a solved task.
 STOP_WHEN_SOLVED = 5
 EVAL_EVERY_AGENT_STEPS = 409_600
-# Lifelong runs evaluate 8 training mazes x 64 agents x 512 steps at a time, so five times less often.
+# Lifelong runs evaluate 8 training mazes x 64 agents at a time, a small batch and slow per agent-step,
+# so five times less often.
 LIFELONG_EVAL_EVERY_AGENT_STEPS = 2_048_000
 # The test suite of each regime, and for the smoke regime (which only tests the runner) the corridor
 # lengths of a custom suite instead of the 580 test episodes.
