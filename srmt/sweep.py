@@ -5,7 +5,9 @@ suite. Re-running the same command skips finished runs and resumes killed ones.
 Layout: ``--work`` holds the run folders (checkpoints, logs: not for git); ``--out`` holds what is
 worth committing: ``records/<run>.json`` (the test-suite records of each finished run, field
 ``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished),
-``progress.md`` (a table of the whole grid) and ``inflight/<run>/``: every few minutes the newest
+``best/<run>.pt`` (the policy the records were made with, so that checkpoints can be shipped and
+records re-made on another machine), ``progress.md`` (a table of the whole grid) and
+``inflight/<run>/``: every few minutes the newest
 checkpoint, best policy and log of each running run are parked there, so that a sweep continued on
 another machine (from a clone of what was committed) resumes them instead of starting them again.
 
@@ -150,7 +152,8 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         _write_json(wall_file, {"train_s": wall + time.perf_counter() - start})
     train_s = wall + time.perf_counter() - start
     suite, lengths = TEST_SUITES.get(spec.regime, ("bottleneck-test", None))
-    best = folder / "best.pt" if (folder / "best.pt").exists() else folder
+    # the best training-map policy; a task without training-map evaluations (smoke) has the last one
+    best = folder / "best.pt" if (folder / "best.pt").exists() else list_checkpoints(folder / "checkpoints")[-1]
     data = load_checkpoint(best)
     policy, _ = policy_from_checkpoint(data)
     start = time.perf_counter()
@@ -192,7 +195,11 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         "best_checkpoint_update": int(data["update"]),
         **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in _test_metrics(results)},
     }
-    _write_json(out / "summary" / f"{spec.name}.json", summary)
+    kept = out / "best" / f"{spec.name}.pt"
+    kept.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(best, kept.with_suffix(".tmp"))
+    os.replace(kept.with_suffix(".tmp"), kept)
+    _write_json(out / "summary" / f"{spec.name}.json", summary)  # last: the marker that the run is finished
     shutil.rmtree(parked, ignore_errors=True)  # finished: nothing left to resume
     return summary
 
@@ -447,27 +454,31 @@ def _park_running(folder: Path, parked: Path, elapsed: float) -> None:
 
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:
-    """For every (reward, core) of the ``ours`` regime whose seeds have all finished, copies the best
-    seed's ``best.pt`` (highest training-map evaluation, CSR then ISR, or throughput for lifelong runs;
-    ties: the lowest seed, never the test suite) to ``into/<core>-<reward>.pt``; lifelong runs go to
+    """For every (regime, reward, core) of the ``ours``, ``crowd`` and ``lifelong`` regimes whose seeds
+    have all finished, copies the best seed's policy (``out/best/<run>.pt``, or the run folder's
+    ``best.pt`` for runs finished before that copy existed) — the highest training-map evaluation, CSR
+    then ISR, or throughput for lifelong runs; ties: the lowest seed; never the test suite — to
+    ``into/<core>-<reward>.pt`` (ours), ``into/<core>-crowd-<reward>.pt`` or
     ``into/<core>-lifelong-mazes.pt``. Returns the files written."""
     import shutil
 
     from .checkpoint import load_checkpoint
 
-    groups: dict[tuple[str, str], list[RunSpec]] = {}
+    names = {"ours": "{core}-{reward}.pt", "crowd": "{core}-crowd-{reward}.pt", "lifelong": "{core}-lifelong-mazes.pt"}
+    groups: dict[tuple[str, str, str], list[RunSpec]] = {}
     for spec in specs:
-        if spec.regime in ("ours", "lifelong"):
-            groups.setdefault((spec.reward, spec.core), []).append(spec)
+        if spec.regime in names:
+            groups.setdefault((spec.regime, spec.reward, spec.core), []).append(spec)
     written = []
-    for (reward, core), runs in groups.items():
-        folders = [work / s.name / "best.pt" for s in runs]
+    for (regime, reward, core), runs in groups.items():
+        kept = [out / "best" / f"{s.name}.pt" for s in runs]
+        folders = [k if k.exists() else work / s.name / "best.pt" for s, k in zip(runs, kept)]
         if any(finished(out, s) is None for s in runs) or not all(f.exists() for f in folders):
             continue
         scores = [(tuple(load_checkpoint(f)["best_score"]), -s.seed, f) for s, f in zip(runs, folders)]
         best = max(scores, key=lambda x: (x[0], x[1]))[2]
         into.mkdir(parents=True, exist_ok=True)
-        target = into / (f"{core}-lifelong-mazes.pt" if reward == "follower" else f"{core}-{reward}.pt")
+        target = into / names[regime].format(core=core, reward=reward)
         shutil.copyfile(best, target)
         written.append(target)
     return written

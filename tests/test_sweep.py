@@ -137,6 +137,14 @@ def test_ship_best_takes_the_best_training_map_score_and_the_lowest_seed_on_ties
     shipped = ship_best(specs, tmp_path / "out", tmp_path / "work", tmp_path / "ckpt")
     assert [p.name for p in shipped] == ["gru-sparse.pt"]  # rmt has an unfinished seed: nothing shipped
     assert load_checkpoint(shipped[0])["seed"] == 2
+    # crowd runs finished on another machine: only their copies in out/best are here
+    crowd = grid(["gru"], ["sparse"], [1, 2], ["crowd"])
+    for spec, score in zip(crowd, ([0.5, 0.5], [0.75, 0.5])):
+        save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
+                        name=f"{spec.name}.pt")  # fmt: skip
+        (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
+    shipped = ship_best(crowd, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+    assert [p.name for p in shipped] == ["gru-crowd-sparse.pt"] and load_checkpoint(shipped[0])["seed"] == 2
 
 
 def test_learning_curve_reads_the_evaluations_and_gives_the_first_solved_step(tmp_path):
@@ -192,3 +200,5 @@ def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
     assert after[: len(before)] == before and len(after) > len(before)  # continued, not restarted
     assert list_checkpoints(work / spec.name / "checkpoints")
     assert not (out / "inflight" / spec.name).exists()  # finished: the parked copy is gone
+    evaluated = list_checkpoints(work / spec.name / "checkpoints")[-1]  # the smoke task has no best.pt
+    assert (out / "best" / f"{spec.name}.pt").read_bytes() == evaluated.read_bytes()
