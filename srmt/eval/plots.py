@@ -83,11 +83,16 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
     return _save(fig, Path(out), "crowd_scores_by_agents" if crowd else "fig3_generalisation")
 
 
+EVALUATED = ("CSR", "ISR", "throughput")  # the curves' evaluated metrics; entropy and lr come from training
+
+
 def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR") -> list[Path]:
     """Training-map ``metric`` against agent-steps from sweep summaries (their ``train_map_curve``):
     one panel per reward, per method a thin line for every seed and a thick one for the mean over the
     seeds. A run that stopped early keeps its last value to the longest run's end (the early-stopping
     rule ends a run only once it is solved), so the mean is over the same seeds at every step."""
+    import warnings
+
     import numpy as np
 
     runs = [s for s in summaries if s.get("train_map_curve", {}).get(metric)]
@@ -100,17 +105,25 @@ def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR")
     for ax, reward in zip(axes[0], rewards):
         for method in sorted({s["algorithm"] for s in runs if s["reward"] == reward}):
             seeds = [s["train_map_curve"] for s in runs if s["reward"] == reward and s["algorithm"] == method]
-            # the value of the latest evaluation at or before each grid step (0 before the first)
-            held = [np.array([0.0, *c[metric]])[np.searchsorted(c["agent_steps"], grid, side="right")] for c in seeds]
-            (line,) = ax.plot(grid, np.mean(held, axis=0), lw=2, label=f"{method} ({len(seeds)})")
+            # the value of the latest evaluation at or before each grid step (none before the first)
+            values = [[np.nan if v is None else v for v in c[metric]] for c in seeds]  # None: not logged
+            held = [np.array([np.nan, *v])[np.searchsorted(c["agent_steps"], grid, side="right")]
+                    for c, v in zip(seeds, values)]  # fmt: skip
+            with warnings.catch_warnings():  # steps before any seed's first evaluation: a gap, not a warning
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(held, axis=0)
+            (line,) = ax.plot(grid, mean, lw=2, label=f"{method} ({len(seeds)})")
             for h in held:
                 ax.plot(grid, h, lw=0.6, alpha=0.35, color=line.get_color())
         ax.set_title(f"reward {reward}")
         ax.set_xlabel("agent-steps")
         if metric in ("CSR", "ISR"):
             ax.set_ylim(-0.03, 1.03)
-        ax.set_ylabel(f"training-map {metric}")
+        if metric == "lr":
+            ax.set_yscale("log")
+        ax.set_ylabel(f"training-map {metric}" if metric in EVALUATED else f"{metric} (training)")
         ax.legend(fontsize=7)
-    fig.suptitle(f"Training-map {metric} during training (sampled evaluations; thin lines: seeds)")
+    what = f"Training-map {metric}" if metric in EVALUATED else f"Policy {metric}"
+    fig.suptitle(f"{what} during training, at each training-map evaluation (thin lines: seeds)")
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     return _save(fig, Path(out), f"learning_curves_{metric}")
