@@ -343,6 +343,8 @@ def _sweep(args: argparse.Namespace) -> int:
     regimes = items(args.regimes, "regimes", REGIMES)
     if args.jobs < 1:
         raise ValueError(f"jobs: must be at least 1, got {args.jobs}")
+    if args.threads is not None and args.threads < 0:
+        raise ValueError(f"threads: expected 0 (adapt to the load) or a positive count, got {args.threads}")
     total = args.total_steps
     if total is not None and total < 1:
         raise ValueError(f"total-steps: must be at least 1, got {total}")
@@ -364,7 +366,7 @@ def _sweep(args: argparse.Namespace) -> int:
     write_progress(out, specs)
     if not args.park_every > 0:
         raise ValueError(f"park-every: must be more than 0 seconds, got {args.park_every}")
-    failed = run_sweep(specs, out, work, args.jobs, total, args.park_every)
+    failed = run_sweep(specs, out, work, args.jobs, total, args.park_every, args.threads)
     if args.ship and failed == 0:
         for path in ship_best(specs, out, work, Path(args.ship)):
             print(f"shipped {path}", file=sys.stderr)
@@ -496,6 +498,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--seeds", default="1,2,3", help="training seeds, comma-separated")
     sw.add_argument("--regimes", default="ours,paper", help=f"comma-separated: {', '.join(REGIMES)}")
     sw.add_argument("--jobs", type=int, default=2, help="runs at a time (threads are split between them)")
+    sw.add_argument("--threads", type=int, help="intra-op threads per run (default: the cores split between the "
+                    "jobs; 0: adapt to the load, for a sweep beside other work)")  # fmt: skip
     sw.add_argument("--total-steps", type=int, help="agent-steps per run (default 20,000,000, the paper's)")
     sw.add_argument("--out", default="sweeps/fig2", help="records, summaries and progress.md (commit these)")
     sw.add_argument("--work", help="run folders (default runs/sweeps/<name of --out>)")

@@ -369,16 +369,18 @@ def learning_speed_table(out: Path, specs: list[RunSpec]) -> str:
 
 
 def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_steps: int | None,
-              park_every: float = PARK_EVERY_S) -> int:  # fmt: skip
+              park_every: float = PARK_EVERY_S, threads: int | None = None) -> int:  # fmt: skip
     """Runs every unfinished run of ``specs``, ``jobs`` processes at a time, parking the running ones
-    every ``park_every`` seconds (``park``). Returns the number of failed runs. SIGINT/SIGTERM stop the
-    children (each checkpoints) and return."""
+    every ``park_every`` seconds (``park``). ``threads``: intra-op threads per run (None: the cores
+    split between the jobs; 0: each run adapts to the load, for a sweep that shares the machine with
+    other work). Returns the number of failed runs. SIGINT/SIGTERM stop the children (each
+    checkpoints) and return."""
     from .threads import threads_per_job
 
-    threads = threads_per_job(jobs)
+    threads = threads_per_job(jobs) if threads is None else threads
     todo = [s for s in specs if finished(out, s) is None]
     print(f"srmt sweep: {len(specs)} runs, {len(specs) - len(todo)} finished, {len(todo)} to run, "
-          f"{jobs} at a time with {threads} thread(s) each", file=sys.stderr)  # fmt: skip
+          f"{jobs} at a time with {threads or 'adaptive'} thread(s) each", file=sys.stderr)  # fmt: skip
     running: dict[str, tuple[subprocess.Popen, RunSpec, float]] = {}
     failed, walls, start = 0, [], time.perf_counter()
     parked_at = time.perf_counter()

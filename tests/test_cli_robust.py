@@ -68,6 +68,7 @@ ERROR_ROWS = [
     (["analyze-memory", "--checkpoint", str(CHECKPOINT), "--out", "a_file/m"], "is a file, not a folder"),
     (["sweep", "--cores", "srmt,lstm", "--dry-run"], "cores: unknown lstm"),
     (["sweep", "--regimes", "nope", "--dry-run"], "regimes: unknown nope"),
+    (["sweep", "--threads", "-1", "--dry-run"], "threads: expected 0 (adapt to the load)"),
     (["bench", "env", "--load", "-1"], "load: expected 0 or more"),
 ]
 
