@@ -19,12 +19,14 @@ on the crowds.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -142,15 +144,10 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         unpark(parked, folder)
         print(f"srmt sweep: {spec.name}: resuming from its parked checkpoint in {parked}", file=sys.stderr)
     resume = bool(list_checkpoints(folder / "checkpoints"))
-    wall_file = folder / "sweep_wall_s.json"
-    wall = json.loads(wall_file.read_text())["train_s"] if resume and wall_file.exists() else 0.0
-    start = time.perf_counter()
     trainer = make_trainer(cfg, folder, resume=resume, progress=False, force=not resume)
-    try:
+    with WallClock(folder / "sweep_wall_s.json", resume) as clock:
         last = trainer.run()
-    finally:
-        _write_json(wall_file, {"train_s": wall + time.perf_counter() - start})
-    train_s = wall + time.perf_counter() - start
+    train_s = clock.total()
     suite, lengths = TEST_SUITES.get(spec.regime, ("bottleneck-test", None))
     # the best training-map policy; a task without training-map evaluations (smoke) has the last one
     best = folder / "best.pt" if (folder / "best.pt").exists() else list_checkpoints(folder / "checkpoints")[-1]
@@ -204,10 +201,44 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     return summary
 
 
-def park(folder: Path, parked: Path, train_s: float) -> bool:
-    """Copies a running run's newest checkpoint, its best policy, config and log into ``parked``
-    (replacing the previous copy as a whole, so a reader never sees half of one). ``train_s``: its
-    training wall time so far. Returns False when there is no new checkpoint to park."""
+class WallClock:
+    """A run's training wall time over all its resumptions, kept in ``path`` (``{"train_s": ...}``).
+    Rewritten every ``every`` seconds from a background thread, not only when the run ends, so that a
+    run killed without warning (the machine taken away) loses at most that much of its time, and the
+    parked copy (``park``) carries the time to the machine that resumes it."""
+
+    def __init__(self, path: Path, resume: bool, every: float = 30.0):
+        self.path, self.every = path, every
+        self.before = json.loads(path.read_text())["train_s"] if resume and path.exists() else 0.0
+        self.start = time.perf_counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._keep, daemon=True)
+
+    def total(self) -> float:
+        return self.before + time.perf_counter() - self.start
+
+    def _write(self) -> None:
+        _write_json(self.path, {"train_s": round(self.total(), 1)})
+
+    def _keep(self) -> None:
+        while not self._stop.wait(self.every):
+            with contextlib.suppress(OSError):  # the next round retries; the run goes on
+                self._write()
+
+    def __enter__(self) -> WallClock:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._write()
+
+
+def park(folder: Path, parked: Path) -> bool:
+    """Copies a running run's newest checkpoint, its best policy, config, log and training wall time
+    (``WallClock``) into ``parked``, replacing the previous copy as a whole, so a reader never sees
+    half of one. Returns False when there is no new checkpoint to park."""
     from .checkpoint import list_checkpoints
 
     checkpoints = list_checkpoints(folder / "checkpoints")
@@ -220,7 +251,6 @@ def park(folder: Path, parked: Path, train_s: float) -> bool:
     for name in PARKED_FILES:
         if (folder / name).exists():
             shutil.copyfile(folder / name, tmp / name)
-    _write_json(tmp / "sweep_wall_s.json", {"train_s": round(train_s, 1)})
     shutil.rmtree(old, ignore_errors=True)
     if parked.exists():
         os.replace(parked, old)
@@ -327,7 +357,7 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
         if "test_CSR" in s:
             scores = f"{s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f}"
         else:  # lifelong: throughput, in the first score column
-            scores = f"throughput {s['test_avg_throughput']:.3f} | | "
+            scores = f"{test_scores(s)} | |"
         rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {s['train_wall_s'] / 60:.1f} min | {first} "
                     f"| {scores} |")  # fmt: skip
     head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"
@@ -335,6 +365,13 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(head + "\n".join(rows) + "\n" + learning_speed_table(out, specs))
     return path
+
+
+def test_scores(summary: dict) -> str:
+    """A finished run's test result in words: CSR and ISR, or a lifelong run's throughput."""
+    if "test_CSR" in summary:
+        return f"test CSR {summary['test_CSR']:.3f} ISR {summary['test_ISR']:.3f}"
+    return f"throughput {summary['test_avg_throughput']:.3f}"
 
 
 def _parked_update(parked: Path) -> int | None:
@@ -407,8 +444,8 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
             time.sleep(1.0)
             if time.perf_counter() - parked_at >= park_every:
                 parked_at = time.perf_counter()
-                for name, (_, _, began) in running.items():
-                    _park_running(work / name, out / "inflight" / name, time.perf_counter() - began)
+                for name in running:
+                    _park_running(work / name, out / "inflight" / name)
             for name, (proc, spec, began) in list(running.items()):
                 if proc.poll() is None:
                     continue
@@ -425,13 +462,13 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 left = len(todo) + len(running)
                 eta = (sum(walls) / len(walls)) * left / jobs
                 done = sum(finished(out, x) is not None for x in specs)
-                print(f"finished {name}: test CSR {s['test_CSR']:.3f} ISR {s['test_ISR']:.3f}, "
+                print(f"finished {name}: {test_scores(s)}, "
                       f"{s['agent_steps']:,} agent-steps, {took / 60:.1f} min  [{done}/{len(specs)} done, "
                       f"ETA {eta / 60:.0f} min]", file=sys.stderr, flush=True)  # fmt: skip
                 write_progress(out, specs, set(running))
-        for name, (proc, _, began) in running.items():
+        for name, (proc, _, _) in running.items():
             proc.wait()  # stopped by a signal: each child wrote a checkpoint, which is parked now
-            _park_running(work / name, out / "inflight" / name, time.perf_counter() - began)
+            _park_running(work / name, out / "inflight" / name)
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -444,13 +481,11 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     return failed
 
 
-def _park_running(folder: Path, parked: Path, elapsed: float) -> None:
-    """``park`` for the sweep's loop: the run's earlier wall time plus this child's, and never an
-    exception (a failed copy is retried at the next round; the run itself goes on)."""
+def _park_running(folder: Path, parked: Path) -> None:
+    """``park`` for the sweep's loop, never raising (a failed copy is retried at the next round; the
+    run itself goes on)."""
     try:
-        wall_file = folder / "sweep_wall_s.json"
-        before = json.loads(wall_file.read_text())["train_s"] if wall_file.exists() else 0.0
-        park(folder, parked, before + elapsed)
+        park(folder, parked)
     except (OSError, ValueError, KeyError) as e:
         print(f"srmt sweep: could not park {folder.name}: {e}", file=sys.stderr, flush=True)
 

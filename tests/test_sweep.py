@@ -189,8 +189,9 @@ def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
     spec, work, out = RunSpec("smoke", "sparse", "gru", 1), tmp_path / "work", tmp_path / "out"
     first = make_trainer(regime_config(spec, 12800, threads=1), work / spec.name, progress=False)
     first.run()  # the first half of a 25,600-step run, then "the machine goes away"
-    assert park(work / spec.name, out / "inflight" / spec.name, train_s=12.0)
-    assert not park(work / spec.name, out / "inflight" / spec.name, train_s=13.0)  # nothing new to park
+    (work / spec.name / "sweep_wall_s.json").write_text('{"train_s": 12.0}')  # as WallClock keeps it
+    assert park(work / spec.name, out / "inflight" / spec.name)
+    assert not park(work / spec.name, out / "inflight" / spec.name)  # nothing new to park
     before = read_log(work / spec.name)
     shutil.rmtree(work)  # a fresh clone: only what was committed (out/) is there
 
@@ -202,3 +203,34 @@ def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
     assert not (out / "inflight" / spec.name).exists()  # finished: the parked copy is gone
     evaluated = list_checkpoints(work / spec.name / "checkpoints")[-1]  # the smoke task has no best.pt
     assert (out / "best" / f"{spec.name}.pt").read_bytes() == evaluated.read_bytes()
+
+
+def test_a_lifelong_run_reports_throughput_where_others_report_csr(tmp_path):
+    from srmt.sweep import test_scores, write_progress
+
+    bottleneck = {"test_CSR": 0.25, "test_ISR": 0.5}
+    lifelong = {"stopped_early": False, "first_train_map_csr_0.9_at": None, "agent_steps": 100, "train_wall_s": 60.0,
+                "test_avg_throughput": 0.5742}  # fmt: skip
+    assert test_scores(bottleneck) == "test CSR 0.250 ISR 0.500"
+    assert test_scores(lifelong) == "throughput 0.574"
+    (tmp_path / "summary").mkdir()
+    (tmp_path / "summary" / "lifelong-follower-srmt-s1.json").write_text(json.dumps(lifelong))
+    table = write_progress(tmp_path, grid(["srmt"], ["follower"], [1], ["lifelong"])).read_text()
+    assert "| lifelong-follower-srmt-s1 | done | 100 | 1.0 min | never | throughput 0.574 | | |" in table
+
+
+def test_wall_clock_is_on_disk_while_the_run_goes_and_adds_up_over_resumptions(tmp_path):
+    from srmt.sweep import WallClock
+
+    path = tmp_path / "sweep_wall_s.json"
+    with WallClock(path, resume=False, every=0.05):
+        time.sleep(0.3)
+        during = json.loads(path.read_text())["train_s"]  # what a run killed now would leave behind
+    first = json.loads(path.read_text())["train_s"]
+    assert 0.0 < during <= first and first >= 0.3
+    with WallClock(path, resume=True, every=10.0) as clock:
+        time.sleep(0.1)
+    assert clock.total() >= first + 0.1 and json.loads(path.read_text())["train_s"] >= first + 0.1
+    with WallClock(path, resume=False) as fresh:  # a run started again from nothing
+        pass
+    assert fresh.total() < first
