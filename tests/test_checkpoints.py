@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from srmt.checkpoint import load_checkpoint
@@ -15,7 +16,9 @@ SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
 # Trained in the paper regime (SPEC 7's reference behaviours): it learns late and generalises poorly
 # (RESULTS.md), so it is held to what it does on the shortest corridors only.
 PAPER = [p for p in SHIPPED if p.stem.endswith("-paper")]
-OURS = [p for p in SHIPPED if p not in PAPER]
+# Lifelong MAPF on the POGEMA benchmark's mazes: another task, held to beating shortest-path following.
+LIFELONG = [p for p in SHIPPED if "-lifelong-" in p.stem]
+OURS = [p for p in SHIPPED if p not in PAPER and p not in LIFELONG]
 
 
 @pytest.mark.parametrize("path", OURS, ids=[p.stem for p in OURS])
@@ -35,9 +38,21 @@ def test_paper_regime_checkpoint_keeps_the_reference_behaviours_and_short_corrid
     assert sum(r["CSR"] for r in results) / len(results) >= 0.5
 
 
+@pytest.mark.parametrize("path", LIFELONG, ids=[p.stem for p in LIFELONG])
+def test_lifelong_checkpoint_moves_more_goods_than_shortest_path_following(path):
+    from srmt.tasks.case import Case
+
+    policy, cfg = policy_from_checkpoint(load_checkpoint(path))
+    assert (cfg.task, cfg.agents) == ("lifelong-mazes", 64)
+    mazes = [Case(0, seed, 128, 32, "lifelong-mazes") for seed in range(2)]  # validation mazes 0 and 1
+    ours = np.mean([r["avg_throughput"] for r in evaluate(mazes, policy, greedy=False)])
+    following = np.mean([r["avg_throughput"] for r in evaluate(mazes, scripted="path_following")])
+    assert ours > 2 * following, (ours, following)
+
+
 def test_checkpoints_are_shipped():
     stems = {p.stem for p in SHIPPED}
     # one per core and finished reward from the reproduction grid (ours regime), and SRMT in the paper's
     for reward in ("sparse", "moving_negative", "directional"):
         assert {f"{core}-{reward}" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
-    assert "srmt-sparse-paper" in stems
+    assert "srmt-sparse-paper" in stems and "srmt-lifelong-mazes" in stems
