@@ -357,7 +357,7 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
         if "test_CSR" in s:
             scores = f"{s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f}"
         else:  # lifelong: throughput, in the first score column
-            scores = f"{test_scores(s)} | |"
+            scores = f"{scores_in_words(s)} | |"
         rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {s['train_wall_s'] / 60:.1f} min | {first} "
                     f"| {scores} |")  # fmt: skip
     head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"
@@ -367,7 +367,7 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
     return path
 
 
-def test_scores(summary: dict) -> str:
+def scores_in_words(summary: dict) -> str:
     """A finished run's test result in words: CSR and ISR, or a lifelong run's throughput."""
     if "test_CSR" in summary:
         return f"test CSR {summary['test_CSR']:.3f} ISR {summary['test_ISR']:.3f}"
@@ -446,6 +446,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 parked_at = time.perf_counter()
                 for name in running:
                     _park_running(work / name, out / "inflight" / name)
+                write_progress(out, specs, set(running))  # shows each running run's newest parked update
             for name, (proc, spec, began) in list(running.items()):
                 if proc.poll() is None:
                     continue
@@ -462,7 +463,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 left = len(todo) + len(running)
                 eta = (sum(walls) / len(walls)) * left / jobs
                 done = sum(finished(out, x) is not None for x in specs)
-                print(f"finished {name}: {test_scores(s)}, "
+                print(f"finished {name}: {scores_in_words(s)}, "
                       f"{s['agent_steps']:,} agent-steps, {took / 60:.1f} min  [{done}/{len(specs)} done, "
                       f"ETA {eta / 60:.0f} min]", file=sys.stderr, flush=True)  # fmt: skip
                 write_progress(out, specs, set(running))

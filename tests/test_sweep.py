@@ -206,13 +206,13 @@ def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
 
 
 def test_a_lifelong_run_reports_throughput_where_others_report_csr(tmp_path):
-    from srmt.sweep import test_scores, write_progress
+    from srmt.sweep import scores_in_words, write_progress
 
     bottleneck = {"test_CSR": 0.25, "test_ISR": 0.5}
     lifelong = {"stopped_early": False, "first_train_map_csr_0.9_at": None, "agent_steps": 100, "train_wall_s": 60.0,
                 "test_avg_throughput": 0.5742}  # fmt: skip
-    assert test_scores(bottleneck) == "test CSR 0.250 ISR 0.500"
-    assert test_scores(lifelong) == "throughput 0.574"
+    assert scores_in_words(bottleneck) == "test CSR 0.250 ISR 0.500"
+    assert scores_in_words(lifelong) == "throughput 0.574"
     (tmp_path / "summary").mkdir()
     (tmp_path / "summary" / "lifelong-follower-srmt-s1.json").write_text(json.dumps(lifelong))
     table = write_progress(tmp_path, grid(["srmt"], ["follower"], [1], ["lifelong"])).read_text()
