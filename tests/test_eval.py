@@ -118,6 +118,10 @@ def test_records_report_and_plots(tmp_path):
     # the direction: SRMT's episodes (p = 0.9) ahead of RMT's (p = 0.5), means over seeds then episodes
     srmt = np.mean([r["metrics"]["CSR"] for r in records if r["algorithm"] == "SRMT"])
     assert test["mean_a"] == pytest.approx(srmt) and test["mean_a"] > test["mean_b"]
+    with pytest.raises(ValueError, match="no record has 'avg_throughput'; the records have CSR, ISR, SoC"):
+        paired_test(records, "SRMT", "RMT", metric="avg_throughput")  # not "no records of algorithm SRMT"
+    with pytest.raises(ValueError, match="no records of algorithm 'GRU'; found RMT, Random, SRMT"):
+        paired_test(records, "SRMT", "GRU")
     paths = bars_by_reward(records, tmp_path / "fig") + generalisation(records, tmp_path / "fig")
     assert all(p.exists() and p.stat().st_size > 1000 for p in paths)
 

@@ -127,6 +127,9 @@ def paired_test(records: list[dict], a: str, b: str, metric: str = "CSR") -> dic
         g = r["env_grid_search"]
         if metric in r["metrics"]:
             cells[r["algorithm"]][tuple(sorted(g.items()))].append(r["metrics"][metric])
+    if not cells:
+        found = sorted({m for r in records for m in r["metrics"]})
+        raise ValueError(f"metric: no record has {metric!r}; the records have {', '.join(found) or 'no metrics'}")
     for name in (a, b):
         if name not in cells:
             raise ValueError(f"compare: no records of algorithm {name!r}; found {', '.join(sorted(cells))}")
