@@ -55,4 +55,5 @@ def test_checkpoints_are_shipped():
     # one per core and finished reward from the reproduction grid (ours regime), and SRMT in the paper's
     for reward in ("sparse", "moving_negative", "directional"):
         assert {f"{core}-{reward}" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
-    assert "srmt-sparse-paper" in stems and "srmt-lifelong-mazes" in stems
+    assert "srmt-sparse-paper" in stems
+    assert {f"{core}-lifelong-mazes" for core in ("srmt", "rmt", "gru", "empty")} <= stems
