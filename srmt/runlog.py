@@ -12,13 +12,12 @@ import json
 import shutil
 from pathlib import Path
 
-CSV_KEYS = (
+CHART_KEYS = (
     "update", "agent_steps", "charts/sps", "charts/lr", "charts/CSR", "charts/ISR", "charts/avg_throughput",
     "charts/reward",
     "charts/ep_length", "charts/episodes", "charts/eval_CSR", "charts/eval_ISR", "charts/eval_throughput",
-    "losses/policy", "losses/value", "losses/entropy", "losses/approx_kl", "losses/kl", "losses/clip_frac",
-    "losses/grad_norm",
 )  # fmt: skip
+"""The columns of ``log.csv`` every algorithm shares; its loss columns follow (``RunLog(loss_keys=...)``)."""
 LOG_FILES = ("log.jsonl", "log.csv", "tb")
 
 
@@ -37,8 +36,10 @@ def read_log(folder: str | Path) -> list[dict]:
 
 
 class RunLog:
-    def __init__(self, folder: str | Path, tensorboard: bool = True):
+    def __init__(self, folder: str | Path, tensorboard: bool = True, loss_keys: tuple[str, ...] = ()):
         self.folder = Path(folder)
+        # log.csv: a spreadsheet-friendly subset with fixed columns, the algorithm's own losses last
+        self.csv_keys = CHART_KEYS + tuple(f"losses/{k}" for k in loss_keys)
         self.tensorboard = tensorboard
         self._writer = None
 
@@ -62,7 +63,7 @@ class RunLog:
         path = self.folder / "log.csv"
         new = not path.exists()
         with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=CSV_KEYS, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=self.csv_keys, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(record)

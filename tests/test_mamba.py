@@ -3,6 +3,7 @@ model fitting a fixed batch, checkpoints and resume, the CLI, and (slow) learnin
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from srmt.mamba.agent import MambaAgent
 from srmt.mamba.config import MambaConfig
 from srmt.mamba.networks import AgentAttention, balanced_kl, sample_categoricals
 from srmt.mamba.replay import SequenceReplay
+from srmt.mamba.trainer import MambaTrainer
 from srmt.training import make_trainer, policy_from_checkpoint
 
 TINY = MambaConfig(mamba_hidden=16, deterministic=16, categoricals=4, classes=3, attention_layers=1, attention_heads=2,
@@ -140,6 +142,8 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         torch.testing.assert_close(resumed.target_critic.state_dict()[k], v)
     resumed.run()
     assert load_checkpoint(run)["update"] == 12
+    rows = list(csv.DictReader((run / "log.csv").open()))  # MAMBA's own losses in the CSV, not PPO's
+    assert all(rows[-1][f"losses/{k}"] for k in MambaTrainer.LOSS_KEYS) and "losses/policy" not in rows[0]
 
 
 def test_train_and_eval_cli_take_mamba(tmp_path):

@@ -3,6 +3,7 @@ bookkeeping, target-network timing, a learning check, checkpoints and resume, th
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 import subprocess
@@ -18,6 +19,7 @@ from srmt.eval.runner import evaluate_policy
 from srmt.qplex.agent import QAgent
 from srmt.qplex.mixer import DuplexMixer
 from srmt.qplex.replay import EpisodeReplay
+from srmt.qplex.trainer import QplexTrainer
 from srmt.tasks import corridor_train_env
 from srmt.training import make_trainer, policy_from_checkpoint
 
@@ -178,6 +180,8 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
     assert resumed.replay.size == 0  # the buffer is not checkpointed: it refills
     resumed.run()
     assert load_checkpoint(run)["update"] == 30 and resumed.gradient_steps > first.gradient_steps
+    rows = list(csv.DictReader((run / "log.csv").open()))  # QPLEX's own losses in the CSV, not PPO's
+    assert all(rows[-1][f"losses/{k}"] for k in QplexTrainer.LOSS_KEYS) and "losses/policy" not in rows[0]
 
 
 def test_train_and_eval_cli_take_qplex(tmp_path):

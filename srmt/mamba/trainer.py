@@ -95,6 +95,9 @@ class MambaCollector:
 
 
 class MambaTrainer(Trainer):
+    LOSS_KEYS = ("model_kl", "model_recon", "model_info", "model_reward", "model_discount", "actor_loss",
+                 "critic_loss", "actor_entropy", "imagined_return", "rounds", "entropy_coef")  # fmt: skip
+
     def _build_learner(self) -> None:
         cfg, m, env = self.cfg, self.cfg.mamba, self.env
         if self.ctx.world > 1:

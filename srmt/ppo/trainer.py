@@ -44,6 +44,9 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
 
 
 class Trainer:
+    # the losses that get a column in log.csv (log.jsonl and TensorBoard keep every logged value)
+    LOSS_KEYS: tuple[str, ...] = ("policy", "value", "entropy", "approx_kl", "kl", "clip_frac", "grad_norm")
+
     def __init__(
         self, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
     ):
@@ -90,7 +93,7 @@ class Trainer:
         agents = self.all_sum(self.env.exists.sum().float())
         self.steps_per_update = cfg.rollout * int(agents)  # over all processes
         self.total_updates = max(1, math.ceil(cfg.total_steps / self.steps_per_update))
-        self.log = RunLog(self.out)
+        self.log = RunLog(self.out, loss_keys=self.LOSS_KEYS)
         if ctx.main:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "config.json").write_text(cfg.to_json())

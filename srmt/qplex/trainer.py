@@ -30,6 +30,8 @@ from .replay import EpisodeCollector, EpisodeReplay, global_state, state_dim
 
 
 class QplexTrainer(Trainer):
+    LOSS_KEYS = ("td_loss", "grad_norm", "q_taken", "target", "target_dueling", "epsilon", "gradient_steps")
+
     def _build_learner(self) -> None:
         cfg, q, env = self.cfg, self.cfg.qplex, self.env
         if self.ctx.world > 1:
