@@ -18,7 +18,9 @@ SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
 PAPER = [p for p in SHIPPED if p.stem.endswith("-paper")]
 # Lifelong MAPF on the POGEMA benchmark's mazes: another task, held to beating shortest-path following.
 LIFELONG = [p for p in SHIPPED if "-lifelong-" in p.stem]
-OURS = [p for p in SHIPPED if p not in PAPER and p not in LIFELONG]
+# Trained on crowded bottlenecks (2-8 agents): held to crowds, which 2-agent corridors do not test.
+CROWD = [p for p in SHIPPED if "-crowd-" in p.stem]
+OURS = [p for p in SHIPPED if p not in PAPER and p not in LIFELONG and p not in CROWD]
 
 
 @pytest.mark.parametrize("path", OURS, ids=[p.stem for p in OURS])
@@ -48,6 +50,21 @@ def test_lifelong_checkpoint_moves_more_goods_than_shortest_path_following(path)
     ours = np.mean([r["avg_throughput"] for r in evaluate(mazes, policy, greedy=False)])
     following = np.mean([r["avg_throughput"] for r in evaluate(mazes, scripted="path_following")])
     assert ours > 2 * following, (ours, following)
+
+
+def crowd_success(path) -> float:
+    from srmt.tasks.case import Case
+    from srmt.tasks.crowd import crowd_episode_steps
+
+    policy, cfg = policy_from_checkpoint(load_checkpoint(path))
+    assert cfg.task == "crowd"
+    cases = [Case(L, seed, crowd_episode_steps(L, n), n, "crowd") for n in (4, 8) for L in (5, 20) for seed in range(5)]
+    return float(np.mean([r["CSR"] for r in evaluate(cases, policy, greedy=False)]))
+
+
+@pytest.mark.parametrize("path", CROWD, ids=[p.stem for p in CROWD])
+def test_crowd_checkpoint_brings_crowds_through(path):
+    assert crowd_success(path) >= 0.9
 
 
 def test_checkpoints_are_shipped():
