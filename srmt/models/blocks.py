@@ -13,35 +13,47 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def softmax_last(x: torch.Tensor) -> torch.Tensor:
-    """Softmax over the last axis, written out. ATen's CPU softmax is slow on short last axes: 6x
-    slower than these four ops on (1024, 4, 2, 10) scores (measured, 2 threads). The max is a
-    constant shift of the scores, so it needs no gradient.
+def softmax(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """Softmax over ``dim``, written out. ATen's CPU softmax is slow on short axes: 6x slower than
+    these four ops on (1024, 4, 2, 10) scores (measured, 2 threads). The max is a constant shift of
+    the scores, so it needs no gradient.
 
     The shifted scores are clamped at -80 before ``exp``: on x86 CPUs ``exp`` of an input below about
     -87.3 (a subnormal or zero result, which every masked score gives) takes a slow path, 40-100x
     slower per element (measured). e^-80 is 1.8e-35, so a clamped score's weight stays below float32's
     resolution next to the row's largest weight (1), and masked scores still contribute nothing."""
-    e = (x - x.amax(-1, keepdim=True).detach()).clamp(min=-80.0).exp()
-    return e / e.sum(-1, keepdim=True)
+    e = (x - x.amax(dim, keepdim=True).detach()).clamp(min=-80.0).exp()
+    return e / e.sum(dim, keepdim=True)
+
+
+def head_sums(dim: int, heads: int) -> torch.Tensor:
+    """(dim, heads) 0/1: feature i belongs to head i // (dim / heads)."""
+    return (torch.arange(dim)[:, None] // (dim // heads) == torch.arange(heads)).float()
 
 
 def attend(
-    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None, dropout: float
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None, sums: torch.Tensor, dropout: float
 ) -> torch.Tensor:
-    """Softmax attention written out: q (M, h, Lq, d), k and v (M, h, Lk, d), mask True = attend.
+    """Multi-head softmax attention written out: q (M, Lq, D), k and v (M, Lk, D), mask broadcastable
+    to (M, Lq, Lk), True = attend; ``sums`` = ``head_sums(D, heads)``. Returns (M, Lq, D).
 
-    Our sequences are short (history + 2 tokens, or the agents of one environment), where the fused
-    CPU kernels of ``scaled_dot_product_attention`` cost more than they save. A row whose keys are
-    all masked gets uniform weights instead of NaN; callers never read such rows.
+    Our sequences are short (history + 2 tokens, or the agents of one environment) and the heads
+    narrow (4 features). There, batched matrix products of (Lq, d) x (d, Lk) blocks, and the
+    transposes that feed them, cost more than the arithmetic; so the scores are elementwise products
+    summed within each head by one matrix product with ``sums``, and the output is the weights spread
+    back over each head's features times the values, summed over the keys: no head axis is ever
+    split off (1.6x faster forward and backward than the bmm form on (256, 2, 10) x 16 features, 1
+    thread; ``scaled_dot_product_attention`` is slower still). A row whose keys are all masked gets
+    uniform weights instead of NaN; callers never read such rows.
     """
-    scores = (q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5  # (M, h, Lq, Lk)
+    d = q.shape[-1] // sums.shape[1]
+    scores = (q[:, :, None] * k[:, None]) @ (sums * d**-0.5)  # (M, Lq, Lk, h)
     if mask is not None:
-        scores = scores.masked_fill(~mask, torch.finfo(scores.dtype).min)
-    weights = softmax_last(scores)
+        scores = scores.masked_fill(~mask[..., None], torch.finfo(scores.dtype).min)
+    weights = softmax(scores, 2)
     if dropout:
         weights = F.dropout(weights, dropout)
-    return weights @ v
+    return ((weights @ sums.T) * v[:, None]).sum(2)  # (M, Lq, Lk, D) -> (M, Lq, D)
 
 
 class Attention(nn.Module):
@@ -55,19 +67,17 @@ class Attention(nn.Module):
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
+        self.register_buffer("sums", head_sums(dim, heads), persistent=False)
 
     def forward(self, x: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-        """x (M, Lq, D), context (M, Lk, D), mask broadcastable to (M, heads, Lq, Lk), True = attend."""
+        """x (M, Lq, D), context (M, Lk, D), mask broadcastable to (M, Lq, Lk), True = attend."""
         return self.attend_kv(x, self.kv(context), mask)
 
     def attend_kv(self, x: torch.Tensor, kv: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """Like ``forward`` with the context's projections ``kv = self.kv(context)`` (M, Lk, 2D) given."""
-        M, Lq, D = x.shape
-        h = self.heads
-        q = self.q(x).reshape(M, Lq, h, D // h).transpose(1, 2)  # (M, h, Lq, d)
-        k, v = kv.reshape(M, kv.shape[-2], 2, h, D // h).permute(2, 0, 3, 1, 4)  # 2 x (M, h, Lk, d)
-        y = attend(q, k, v, mask, self.dropout if self.training else 0.0)
-        return self.out(y.transpose(1, 2).reshape(M, Lq, D))
+        k, v = kv.chunk(2, -1)  # (M, Lk, D) each
+        y = attend(self.q(x), k, v, mask, self.sums, self.dropout if self.training else 0.0)
+        return self.out(y)
 
 
 class TransformerBlock(nn.Module):
@@ -100,7 +110,7 @@ class TransformerBlock(nn.Module):
         """The outputs of the wanted token rows of every agent.
 
         rows (B, N, Q, D): the wanted tokens; kv (B*N, L, 2D): ``keys_values`` of each agent's whole
-        sequence; self_mask (B*N, 1, Q, L), True = attend. memory_kv (B, N, 2D): the cross-attention
+        sequence; self_mask (B*N, Q, L), True = attend. memory_kv (B, N, 2D): the cross-attention
         keys and values of the environment's shared pool (``pool_keys_values``), memory_mask (B, N)
         the agents that take part. Returns (B, N, Q, D).
         """
@@ -110,7 +120,7 @@ class TransformerBlock(nn.Module):
         if self.cross:
             # Every wanted row of every agent of an environment queries the same pool.
             q = self.ln_cross(out).reshape(B, N * Q, D)
-            mask = memory_mask[:, None, None, :]  # (B, 1, 1, N)
+            mask = memory_mask[:, None, :]  # (B, 1, N)
             out = out + self.cross_attn.attend_kv(q, memory_kv, mask).reshape(B * N, Q, D)
         out = out + self.mlp(self.ln_mlp(out))
         return out.reshape(B, N, Q, D)

@@ -147,7 +147,7 @@ class MemoryTransformerCore(Core):
         mask = keys[:, :, :, None, :] & self.allowed  # (T, B, N, Q, L): rows of the wanted tokens
         if not self.memory:  # nothing is recurrent: every step at once
             rows = tokens[:, :, :, -1:].reshape(T * B, N, 1, D)
-            out = self.block(rows, kv.reshape(T * B * N, L, 2 * D), mask.reshape(T * B * N, 1, 1, L))
+            out = self.block(rows, kv.reshape(T * B * N, L, 2 * D), mask.reshape(T * B * N, 1, L))
             y = self.ln_f(out).reshape(T, B, N, D)
         else:
             # An environment with no active agent left would mask every key; its outputs are unused.
@@ -164,7 +164,7 @@ class MemoryTransformerCore(Core):
                 kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv_steps[t]], 2)  # (B, N, L, 2D)
                 rows = torch.stack([memory_token, current[t]], 2)  # (B, N, 2, D)
                 pool = self.block.pool_keys_values(memory) if self.shared else None
-                out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), mask[t].reshape(B * N, 1, 2, L), pool,
+                out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), mask[t].reshape(B * N, 2, L), pool,
                                  pool_mask[t])  # fmt: skip
                 memory_out, y_t = self.ln_f(out).unbind(2)  # (B, N, D) each
                 ys.append(y_t)
