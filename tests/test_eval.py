@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from srmt.eval.results import make_record, markdown_report, paired_test, read_results, write_results
+from srmt.eval.results import make_record, markdown_report, paired_test, read_results, seed_means, write_results
 from srmt.eval.runner import evaluate, evaluate_in_pogema
 from srmt.eval.sampling import episode_uniforms, gumbel_noise
 from srmt.eval.stats import bootstrap_ci, mean_ci, wilcoxon
@@ -115,6 +115,16 @@ def test_records_report_and_plots(tmp_path):
     assert text.count("### ") == 1 and "Random CSR" in text  # a scripted floor joins the reward's table
     test = paired_test(records, "SRMT", "RMT")
     assert test["pairs"] == 20
+    # every training seed shown with the mean over seeds, and SRMT tested against each other method
+    per_seed = {k: v for k, v in seed_means(records, "CSR").items()}
+    assert sorted(per_seed[("SRMT", "sparse")]) == [1, 2, 3]
+    row = f"| SRMT | {per_seed[('SRMT', 'sparse')][1]:.3f} | {per_seed[('SRMT', 'sparse')][2]:.3f} |"
+    every = markdown_report(records, ("SRMT", "all"), "CSR,SoC")
+    assert row in every and "| method | seed 1 | seed 2 | seed 3 | mean |" in every
+    assert "| SRMT vs | pairs | CSR: p (means) | SoC: p (means) |" in every
+    assert "| RMT | 20 |" in every and "| Random | 3 |" in every
+    with pytest.raises(ValueError, match="no records of algorithm 'GRU'"):
+        markdown_report(records, ("SRMT", "GRU"))
     # the direction: SRMT's episodes (p = 0.9) ahead of RMT's (p = 0.5), means over seeds then episodes
     srmt = np.mean([r["metrics"]["CSR"] for r in records if r["algorithm"] == "SRMT"])
     assert test["mean_a"] == pytest.approx(srmt) and test["mean_a"] > test["mean_b"]

@@ -167,14 +167,63 @@ def published_columns(records: list[dict], names: Sequence[str] = PUBLISHED_SHOW
     return [(name, {int(n): v["mean"] for n, v in sets[name].items()}) for name in names if name in sets]
 
 
+def seed_means(records: list[dict], metric: str) -> dict:
+    """{(algorithm, reward): {training seed: mean of ``metric`` over that seed's test episodes}}."""
+    values: dict = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        if metric in r["metrics"]:
+            values[_key(r)][r.get("train_seed", 0)].append(r["metrics"][metric])
+    return {key: {seed: float(np.mean(v)) for seed, v in sorted(by_seed.items())} for key, by_seed in values.items()}
+
+
+def _seed_table(records: list[dict], methods: list[tuple[str, str]], metric: str) -> list[str]:
+    """Each method's test ``metric`` per training seed and their mean with its 95% interval over the
+    seeds: every seed shown, so no seed can hide in a mean."""
+    every = seed_means(records, metric)
+    means = {m: every[m] for m in methods if len(every.get(m, {})) > 1}  # trained methods, not the floors
+    seeds = sorted({s for row in means.values() for s in row})
+    if not means:
+        return []
+    head = "| method | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |"
+    lines = [
+        f"{metric} per training seed (each over all of its test episodes):\n",
+        head,
+        "|" + "---|" * (len(seeds) + 2),
+    ]
+    for m, row in means.items():
+        mean, lo, hi = mean_ci(list(row.values()))
+        cells = [f"{row[s]:.3f}" if s in row else "" for s in seeds]
+        lines.append(f"| {m[0]} | " + " | ".join(cells) + f" | {mean:.3f} ± {(hi - lo) / 2:.3f} |")
+    return [*lines, ""]
+
+
+def _short(x: float) -> str:
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.3f}"
+
+
+def _compare_table(records: list[dict], a: str, others: list[str], metrics: Sequence[str]) -> list[str]:
+    """Wilcoxon signed-rank tests of ``a`` against each of ``others`` on each metric (``paired_test``)."""
+    lines = [f"| {a} vs | pairs | " + " | ".join(f"{m}: p (means)" for m in metrics) + " |",
+             "|---|---|" + "---|" * len(metrics)]  # fmt: skip
+    for b in others:
+        tests = [paired_test(records, a, b, m) for m in metrics]
+        cells = [f"{t['pvalue']:.2g} ({_short(t['mean_a'])} vs {_short(t['mean_b'])})" for t in tests]
+        lines.append(f"| {b} | {tests[0]['pairs']} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def markdown_report(records: list[dict], compare: tuple[str, str] | None = None, metric: str = "CSR") -> str:
     """Tables of every method's means with 95% intervals (a lifelong suite also shows the benchmark's
-    published throughputs, marked as such), and optionally a paired test."""
+    published throughputs, marked as such), each method's score per training seed, and optionally
+    paired tests: ``compare`` = (a, b), or (a, "all") for a against every other method of a reward;
+    ``metric`` may name several, comma-separated. Tests pair episodes within one training reward."""
     shown = table_metrics(records)
     published = published_columns(records)
     summary = summarize(records, shown)
     axis = "N" if axis_of(records) == "num_agents" else "L"
+    metrics = [m.strip() for m in metric.split(",") if m.strip()]
     lines = []
+    compared = False
     for reward, methods in tables(summary):
         title = f"reward `{reward}`" if reward else "results"
         lines.append(f"### {title}\n")
@@ -200,11 +249,16 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
         if published:
             lines.append("(published): the POGEMA benchmark's released results (mean over the 128 maps), not rerun "
                          "here; source in docs/results/pogema-benchmark-published.json.\n")  # fmt: skip
-    if compare:
-        t = paired_test(records, compare[0], compare[1], metric)
-        lines.append(
-            f"Wilcoxon signed-rank, {t['a']} vs {t['b']} on {t['metric']} over {t['pairs']} paired episodes "
-            f"({t['n']} non-tied): W = {t['statistic']:.1f}, p = {t['pvalue']:.3g}; means over those episodes "
-            f"{t['mean_a']:.3f} ({t['a']}) and {t['mean_b']:.3f} ({t['b']}).\n"
-        )
+        lines += _seed_table(records, methods, shown[0])
+        names = [m[0] for m in methods]
+        if compare and compare[0] in names and (compare[1] == "all" or compare[1] in names):
+            subset = [r for r in records if str(r.get("reward", "")) in (reward, "")] if reward else records
+            others = [n for n in names if n != compare[0]] if compare[1] == "all" else [compare[1]]
+            lines.append(f"Wilcoxon signed-rank tests over the paired test episodes (each episode's value "
+                         f"averaged over the training seeds), reward `{reward or '-'}`:\n")  # fmt: skip
+            lines += _compare_table(subset, compare[0], others, metrics)
+            compared = True
+    if compare and not compared:
+        paired_test(records, compare[0], compare[1] if compare[1] != "all" else compare[0], metrics[0])  # names it
+        raise ValueError(f"compare: {compare[0]} and {compare[1]} are never trained with the same reward")
     return "\n".join(lines)
