@@ -32,10 +32,17 @@ def head_sums(dim: int, heads: int) -> torch.Tensor:
 
 
 def attend(
-    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None, sums: torch.Tensor, dropout: float
+    q: torch.Tensor,
+    kv: torch.Tensor,
+    blocked: torch.Tensor | None,
+    sums: torch.Tensor,
+    spread: torch.Tensor,
+    dropout: float,
 ) -> torch.Tensor:
-    """Multi-head softmax attention written out: q (M, Lq, D), k and v (M, Lk, D), mask broadcastable
-    to (M, Lq, Lk), True = attend; ``sums`` = ``head_sums(D, heads)``. Returns (M, Lq, D).
+    """Multi-head softmax attention written out: q (M, Lq, D); kv (M, Lk, 2D), keys then values;
+    ``blocked`` broadcastable to (M, Lq, Lk, 1), True = may not attend; ``sums`` (D, heads) =
+    ``head_sums`` / sqrt(head width) and ``spread`` (heads, D) = ``head_sums`` transposed. Returns
+    (M, Lq, D).
 
     Our sequences are short (history + 2 tokens, or the agents of one environment) and the heads
     narrow (4 features). There, batched matrix products of (Lq, d) x (d, Lk) blocks, and the
@@ -43,17 +50,19 @@ def attend(
     summed within each head by one matrix product with ``sums``, and the output is the weights spread
     back over each head's features times the values, summed over the keys: no head axis is ever
     split off (1.6x faster forward and backward than the bmm form on (256, 2, 10) x 16 features, 1
-    thread; ``scaled_dot_product_attention`` is slower still). A row whose keys are all masked gets
-    uniform weights instead of NaN; callers never read such rows.
+    thread; ``scaled_dot_product_attention`` is slower still). The masks come inverted and the
+    matrices prepared because the memory cores call this at every step of an unroll, where each
+    saved op counts. A row whose keys are all masked gets uniform weights instead of NaN; callers
+    never read such rows.
     """
-    d = q.shape[-1] // sums.shape[1]
-    scores = (q[:, :, None] * k[:, None]) @ (sums * d**-0.5)  # (M, Lq, Lk, h)
-    if mask is not None:
-        scores = scores.masked_fill(~mask[..., None], torch.finfo(scores.dtype).min)
+    k, v = kv[:, None].chunk(2, -1)  # (M, 1, Lk, D) each
+    scores = (q[:, :, None] * k) @ sums  # (M, Lq, Lk, h)
+    if blocked is not None:
+        scores = scores.masked_fill(blocked, torch.finfo(scores.dtype).min)
     weights = softmax(scores, 2)
     if dropout:
         weights = F.dropout(weights, dropout)
-    return ((weights @ sums.T) * v[:, None]).sum(2)  # (M, Lq, Lk, D) -> (M, Lq, D)
+    return ((weights @ spread) * v).sum(2)  # (M, Lq, Lk, D) -> (M, Lq, D)
 
 
 class Attention(nn.Module):
@@ -67,16 +76,18 @@ class Attention(nn.Module):
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
-        self.register_buffer("sums", head_sums(dim, heads), persistent=False)
+        sums = head_sums(dim, heads)
+        self.register_buffer("sums", sums * (dim // heads) ** -0.5, persistent=False)
+        self.register_buffer("spread", sums.T.contiguous(), persistent=False)
 
     def forward(self, x: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """x (M, Lq, D), context (M, Lk, D), mask broadcastable to (M, Lq, Lk), True = attend."""
-        return self.attend_kv(x, self.kv(context), mask)
+        return self.attend_kv(x, self.kv(context), None if mask is None else ~mask[..., None])
 
-    def attend_kv(self, x: torch.Tensor, kv: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-        """Like ``forward`` with the context's projections ``kv = self.kv(context)`` (M, Lk, 2D) given."""
-        k, v = kv.chunk(2, -1)  # (M, Lk, D) each
-        y = attend(self.q(x), k, v, mask, self.sums, self.dropout if self.training else 0.0)
+    def attend_kv(self, x: torch.Tensor, kv: torch.Tensor, blocked: torch.Tensor | None) -> torch.Tensor:
+        """Like ``forward`` with the context's projections ``kv = self.kv(context)`` (M, Lk, 2D) given,
+        and the mask inverted, ``blocked`` broadcastable to (M, Lq, Lk, 1), True = may not attend."""
+        y = attend(self.q(x), kv, blocked, self.sums, self.spread, self.dropout if self.training else 0.0)
         return self.out(y)
 
 
@@ -103,25 +114,24 @@ class TransformerBlock(nn.Module):
         self,
         rows: torch.Tensor,
         kv: torch.Tensor,
-        self_mask: torch.Tensor,
+        self_blocked: torch.Tensor,
         memory_kv: torch.Tensor | None = None,
-        memory_mask: torch.Tensor | None = None,
+        memory_blocked: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The outputs of the wanted token rows of every agent.
 
         rows (B, N, Q, D): the wanted tokens; kv (B*N, L, 2D): ``keys_values`` of each agent's whole
-        sequence; self_mask (B*N, Q, L), True = attend. memory_kv (B, N, 2D): the cross-attention
-        keys and values of the environment's shared pool (``pool_keys_values``), memory_mask (B, N)
-        the agents that take part. Returns (B, N, Q, D).
+        sequence; self_blocked (B*N, Q, L, 1), True = may not attend. memory_kv (B, N, 2D): the
+        cross-attention keys and values of the environment's shared pool (``pool_keys_values``),
+        memory_blocked (B, 1, N, 1) the agents that take no part. Returns (B, N, Q, D).
         """
         B, N, Q, D = rows.shape
         flat = rows.reshape(B * N, Q, D)
-        out = flat + self.self_attn.attend_kv(self.ln_self(flat), kv, self_mask)  # (B*N, Q, D)
+        out = flat + self.self_attn.attend_kv(self.ln_self(flat), kv, self_blocked)  # (B*N, Q, D)
         if self.cross:
             # Every wanted row of every agent of an environment queries the same pool.
             q = self.ln_cross(out).reshape(B, N * Q, D)
-            mask = memory_mask[:, None, :]  # (B, 1, N)
-            out = out + self.cross_attn.attend_kv(q, memory_kv, mask).reshape(B * N, Q, D)
+            out = out + self.cross_attn.attend_kv(q, memory_kv, memory_blocked).reshape(B * N, Q, D)
         out = out + self.mlp(self.ln_mlp(out))
         return out.reshape(B, N, Q, D)
 

@@ -144,14 +144,15 @@ class MemoryTransformerCore(Core):
         kv = self.block.keys_values(tokens)  # (T, B, N, H+1, 2D)
         ones = torch.ones(T, B, N, 1, dtype=torch.bool, device=x.device)
         keys = torch.cat(([ones] if self.memory else []) + [filled[:T], ones], 3)  # (T, B, N, L)
-        mask = keys[:, :, :, None, :] & self.allowed  # (T, B, N, Q, L): rows of the wanted tokens
+        # (T, B, N, Q, L, 1), True = may not attend: the rows of the wanted tokens, inverted once here
+        blocked = (~(keys[:, :, :, None, :] & self.allowed))[..., None]
         if not self.memory:  # nothing is recurrent: every step at once
             rows = tokens[:, :, :, -1:].reshape(T * B, N, 1, D)
-            out = self.block(rows, kv.reshape(T * B * N, L, 2 * D), mask.reshape(T * B * N, 1, L))
+            out = self.block(rows, kv.reshape(T * B * N, L, 2 * D), blocked.reshape(T * B * N, 1, L, 1))
             y = self.ln_f(out).reshape(T, B, N, D)
         else:
             # An environment with no active agent left would mask every key; its outputs are unused.
-            pool_mask = active | ~active.any(2, keepdim=True)  # (T, B, N)
+            pool_blocked = (~active & active.any(2, keepdim=True))[:, :, None, :, None]  # (T, B, 1, N, 1)
             init = self.memory_init.expand(B, N, D)
             # unbind, not indexing: the backward of x[t] writes a zero tensor of x's full size per step
             current, kv_steps = tokens[:, :, :, -1].unbind(0), kv.unbind(0)
@@ -164,8 +165,8 @@ class MemoryTransformerCore(Core):
                 kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv_steps[t]], 2)  # (B, N, L, 2D)
                 rows = torch.stack([memory_token, current[t]], 2)  # (B, N, 2, D)
                 pool = self.block.pool_keys_values(memory) if self.shared else None
-                out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), mask[t].reshape(B * N, 2, L), pool,
-                                 pool_mask[t])  # fmt: skip
+                out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), blocked[t].reshape(B * N, 2, L, 1), pool,
+                                 pool_blocked[t])  # fmt: skip
                 memory_out, y_t = self.ln_f(out).unbind(2)  # (B, N, D) each
                 ys.append(y_t)
                 memory = torch.where(active[t, :, :, None], self.memory_head(memory_out), memory)
@@ -185,6 +186,15 @@ class MemoryTransformerCore(Core):
         """
         T, B, N, D = x.shape
         H, device = self.H, x.device
+        if T == 1:  # one step (every rollout step): the queue directly, a third of the ops below
+            kept = ~reset[0, :, :, None]  # (B, N, 1): a reset empties the queue
+            now, now_filled = history0 * kept[..., None], filled0 & kept
+            pushed = x[0].detach() if self.detach else x[0]
+            after = torch.cat([now[:, :, 1:], pushed[:, :, None]], 2)  # (B, N, H, D): x pushed in
+            after_filled = torch.cat([now_filled[:, :, 1:], torch.ones_like(kept)], 2)
+            moved = active[0, :, :, None]
+            after = torch.where(moved[..., None], after, now)
+            return torch.stack([now, after]), torch.stack([now_filled, torch.where(moved, after_filled, now_filled)])
         entries = torch.cat([history0, x.permute(1, 2, 0, 3)], 2)  # (B, N, H+T, D)
         if self.detach:
             entries = entries.detach()
