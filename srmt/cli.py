@@ -555,6 +555,9 @@ def _main(argv: list[str] | None) -> int:
     except PermissionError as err:
         print(f"srmt: error: cannot write {err.filename}: permission denied", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (``srmt report ... | head``): nothing to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so exit's flush cannot fail again
+        return 141
     except OSError as err:
         print(f"srmt: error: {err.filename or ''}: {err.strerror}", file=sys.stderr)
         return 2

@@ -102,6 +102,11 @@ def test_report_and_plot_take_records_without_soc(tmp_path):
     report = srmt("report", "pogema.json", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     assert "1.00 ± 0.00 | \u2014" in report.stdout  # CSR, ISR, then a dash for the missing SoC
+    # a reader that leaves early ends the report quietly, not with an error message
+    # (``true`` exits before srmt has started, so srmt's first write meets a closed pipe)
+    cut = subprocess.run(f"{sys.executable} -m srmt report pogema.json | true", shell=True, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert cut.stderr == "", cut.stderr
     plot = srmt("plot", "pogema.json", "--out", "figs", cwd=tmp_path)
     assert plot.returncode == 0, plot.stderr
     assert (tmp_path / "figs" / "fig2_scores_by_reward.png").exists()
