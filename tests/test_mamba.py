@@ -108,7 +108,9 @@ def test_imagined_rollouts_keep_shapes_and_agent_masks(tmp_path):
 
 def test_world_model_fits_a_fixed_batch(tmp_path):
     torch.manual_seed(0)
-    trainer = _bottleneck_trainer(tmp_path, model_lr=3e-3, mamba_dropout=0.0)
+    # 8 x 8 categoricals and width 32: TINY's 4 x 3 latent is too small to carry the observations
+    trainer = _bottleneck_trainer(tmp_path, model_lr=3e-3, mamba_dropout=0.0, categoricals=8, classes=8,
+                                  mamba_hidden=32, deterministic=32)  # fmt: skip
     trainer.worker.collect(40)
     seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
     first, before = trainer.model_loss(seq)
@@ -116,11 +118,31 @@ def test_world_model_fits_a_fixed_batch(tmp_path):
         loss, _ = trainer.model_loss(seq)
         trainer._step(trainer.optimizer, trainer.policy.model.parameters(), loss, "loss")
     last, after = trainer.model_loss(seq)
-    assert float(last.detach()) < float(first.detach()) / 2, (before, after)
-    # The action behind a step cannot always be told from its outcome (a blocked move looks like a
-    # stay), so the info loss keeps a floor; the other terms are fitted far down.
-    rest = lambda parts: sum(v for k, v in parts.items() if k != "model_info")  # noqa: E731
-    assert rest(after) < rest(before) / 10, (before, after)
+    assert float(last.detach()) < float(first.detach()) / 3, (before, after)
+    # Reconstruction falls as the posterior takes information in (the KL rises from ~0 as it does);
+    # the action behind a step cannot always be told from its outcome (a blocked move looks like a
+    # stay), so the info loss keeps a floor; reward and discount are fitted far down.
+    assert after["model_recon"] < before["model_recon"] / 4 and after["model_kl"] > before["model_kl"], (before, after)
+    heads = lambda parts: parts["model_reward"] + parts["model_discount"]  # noqa: E731
+    assert heads(after) < heads(before) / 10, (before, after)
+
+
+def test_reconstruction_loss_sums_over_the_observation_features(tmp_path):
+    # a decoder that predicts zeros: each feature of value x costs smooth-L1(x, 0), summed over the
+    # features and averaged over agent-steps on the board (the authors' rec_loss)
+    trainer = _bottleneck_trainer(tmp_path)
+    trainer.worker.collect(12)
+    seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        trainer.policy.model.decoder_out.weight.zero_()
+        trainer.policy.model.decoder_out.bias.zero_()
+    _, parts = trainer.model_loss(seq)
+    x = seq["obs"].abs()
+    per_step = torch.where(x < 1, 0.5 * x**2, x - 0.5).sum(-1)  # (L, B, N)
+    alive = seq["alive"]
+    expected = float(per_step[alive].mean())
+    assert expected > 1.0  # several features are set in every observation: a mean over them would be < 1
+    assert parts["model_recon"] == pytest.approx(expected, rel=1e-5)
 
 
 def test_checkpoint_round_trip_and_resume(tmp_path):

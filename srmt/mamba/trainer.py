@@ -7,7 +7,8 @@ steps go to the replay. Then, once ``min_buffer`` environment steps are stored, 
 ``model_epochs`` world-model updates and ``agent_epochs`` actor-critic updates, every update on
 ``batch_seqs`` sequences of ``seq_length`` steps:
 
-- world model: KL (balanced) + observation + reward + discount + action ("info") losses, weights 1;
+- world model: KL (balanced) + observation (summed over its features) + reward + discount + action
+  ("info") losses, weights 1;
 - actor-critic: from every posterior state of the batch, ``horizon`` imagined steps of all agents
   jointly; the team reward and discount are the agents' means; lambda-returns from a target critic;
   PPO on the imagined data (``ppo_epochs`` over minibatches of ``ppo_minibatch`` agent-steps,
@@ -184,7 +185,9 @@ class MambaTrainer(Trainer):
         alive, first = seq["alive"], seq["first"]
         feature = torch.cat([z, h], -1)
         hidden = model.decoder_hidden(feature)
-        recon = masked_mean(F.smooth_l1_loss(model.decoder_out(hidden), seq["obs"], reduction="none").mean(-1), alive)
+        # summed over the observation's features, as the authors' rec_loss does: a mean over them would
+        # weigh reconstruction 1/75 as much against the KL and let the posterior collapse onto the prior
+        recon = masked_mean(F.smooth_l1_loss(model.decoder_out(hidden), seq["obs"], reduction="none").sum(-1), alive)
         # the action that led to each state (none at a sequence's or an episode's first step)
         led = alive[:-1] & ~first[1:, :, None]
         info = masked_mean(F.cross_entropy(model.action_head(hidden[1:]).flatten(0, 2), seq["action"][:-1].flatten(),
