@@ -1,6 +1,7 @@
 """``srmt sweep``: a grid of training runs (cores x rewards x seeds x regimes), each trained in its own
 process, ``jobs`` at a time with the CPU threads split between them, then evaluated on the test
-suite. Re-running the same command skips finished runs and resumes killed ones.
+suite. Re-running the same command skips finished runs and resumes killed ones; two sweeps may share
+``--work`` and ``--out`` (each run is locked by the sweep that trains it; the other skips it).
 
 Layout: ``--work`` holds the run folders (checkpoints, logs: not for git); ``--out`` holds what is
 worth committing: ``records/<run>.json`` (the test-suite records of each finished run, field
@@ -410,22 +411,23 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     """Runs every unfinished run of ``specs``, ``jobs`` processes at a time, parking the running ones
     every ``park_every`` seconds (``park``). ``threads``: intra-op threads per run (None: the cores
     split between the jobs; 0: each run adapts to the load, for a sweep that shares the machine with
-    other work). Returns the number of failed runs. SIGINT/SIGTERM stop the children (each
-    checkpoints) and return."""
+    other work). A run that another sweep on the same ``work`` is training (its lock, ``claim``) is
+    skipped. Returns the number of failed runs. SIGINT/SIGTERM stop the children (each checkpoints)
+    and return."""
     from .threads import threads_per_job
 
     threads = threads_per_job(jobs) if threads is None else threads
     todo = [s for s in specs if finished(out, s) is None]
     print(f"srmt sweep: {len(specs)} runs, {len(specs) - len(todo)} finished, {len(todo)} to run, "
           f"{jobs} at a time with {threads or 'adaptive'} thread(s) each", file=sys.stderr)  # fmt: skip
-    running: dict[str, tuple[subprocess.Popen, RunSpec, float]] = {}
-    failed, walls, start = 0, [], time.perf_counter()
+    running: dict[str, tuple[subprocess.Popen, RunSpec, float, object]] = {}  # process, run, start, lock
+    failed, walls, skipped, start = 0, [], [], time.perf_counter()
     parked_at = time.perf_counter()
     stopping = {"signum": 0}
 
     def on_signal(signum, _frame):
         stopping["signum"] = signum
-        for proc, _, _ in running.values():
+        for proc, *_ in running.values():
             proc.send_signal(signal.SIGTERM)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -433,12 +435,18 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
         while (todo or running) and not stopping["signum"]:
             while todo and len(running) < jobs:
                 spec = todo.pop(0)
+                lock = claim(work, spec.name)
+                if lock is None:  # two sweeps training one run would write the same folders
+                    skipped.append(spec.name)
+                    print(f"skipped  {spec.name}: another sweep is training it ({work / spec.name}.lock)",
+                          file=sys.stderr, flush=True)  # fmt: skip
+                    continue
                 cmd = [sys.executable, "-m", "srmt.sweep", json.dumps({**spec.__dict__, "work": str(work),
                        "out": str(out), "total_steps": total_steps, "threads": threads})]  # fmt: skip
                 work.mkdir(parents=True, exist_ok=True)
                 with open(work / f"{spec.name}.stderr", "a") as log:  # the child keeps its own handle
                     proc = subprocess.Popen(cmd, stdout=log, stderr=log)
-                running[spec.name] = (proc, spec, time.perf_counter())
+                running[spec.name] = (proc, spec, time.perf_counter(), lock)
                 print(f"started  {spec.name}", file=sys.stderr, flush=True)
                 write_progress(out, specs, set(running))
             time.sleep(1.0)
@@ -447,10 +455,11 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 for name in running:
                     _park_running(work / name, out / "inflight" / name)
                 write_progress(out, specs, set(running))  # shows each running run's newest parked update
-            for name, (proc, spec, began) in list(running.items()):
+            for name, (proc, spec, began, lock) in list(running.items()):
                 if proc.poll() is None:
                     continue
                 del running[name]
+                lock.close()
                 took = time.perf_counter() - began
                 s = finished(out, spec)
                 if proc.returncode != 0 or s is None:
@@ -467,13 +476,17 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                       f"{s['agent_steps']:,} agent-steps, {took / 60:.1f} min  [{done}/{len(specs)} done, "
                       f"ETA {eta / 60:.0f} min]", file=sys.stderr, flush=True)  # fmt: skip
                 write_progress(out, specs, set(running))
-        for name, (proc, _, _) in running.items():
+        for name, (proc, _, _, lock) in running.items():
             proc.wait()  # stopped by a signal: each child wrote a checkpoint, which is parked now
             _park_running(work / name, out / "inflight" / name)
+            lock.close()
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
         write_progress(out, specs)
+    if skipped:
+        print(f"srmt sweep: {len(skipped)} run(s) left to the sweep that is training them; run the same command "
+              "again after it to finish the grid", file=sys.stderr)  # fmt: skip
     if stopping["signum"]:
         name, took = signal.Signals(stopping["signum"]).name, (time.perf_counter() - start) / 60
         print(f"srmt sweep: stopped by {name} after {took:.1f} min; run the same command again to continue",
@@ -489,6 +502,23 @@ def _park_running(folder: Path, parked: Path) -> None:
         park(folder, parked)
     except (OSError, ValueError, KeyError) as e:
         print(f"srmt sweep: could not park {folder.name}: {e}", file=sys.stderr, flush=True)
+
+
+def claim(work: Path, name: str):
+    """An open file holding an exclusive lock on ``work/<name>.lock``, or None while another process
+    (a second sweep on the same ``--work``) holds it. The lock goes with the holder, even a killed one."""
+    work.mkdir(parents=True, exist_ok=True)
+    handle = open(work / f"{name}.lock", "a")  # noqa: SIM115 (held while the run trains, closed by the sweep)
+    try:
+        import fcntl  # POSIX; elsewhere runs are not locked
+    except ImportError:
+        return handle
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return None
+    return handle
 
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:

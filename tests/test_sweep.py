@@ -234,3 +234,19 @@ def test_wall_clock_is_on_disk_while_the_run_goes_and_adds_up_over_resumptions(t
     with WallClock(path, resume=False) as fresh:  # a run started again from nothing
         pass
     assert fresh.total() < first
+
+
+def test_a_run_that_another_sweep_is_training_is_skipped(tmp_path):
+    import fcntl
+
+    (tmp_path / "work").mkdir()
+    name = RunSpec("smoke", "sparse", "srmt", 1).name
+    with open(tmp_path / "work" / f"{name}.lock", "a") as held:
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)  # the other sweep
+        args = [*SWEEP]
+        args[args.index("srmt,gru")], args[args.index("1,2")] = "srmt", "1"
+        result = srmt(*args, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert f"skipped  {name}: another sweep is training it" in result.stderr
+    assert "left to the sweep that is training them" in result.stderr
+    assert not (tmp_path / "out" / "summary").exists() and not (tmp_path / "work" / name).exists()
