@@ -60,6 +60,18 @@ def test_kl_balancing_matches_a_hand_computation():
     torch.testing.assert_close(g_post, 0.2 * post.grad)  # ... the posterior with 0.2
 
 
+def test_weights_start_as_the_authors_initialise_them():
+    from srmt.config import ModelConfig
+
+    agent = MambaAgent(ModelConfig(), MambaConfig())
+    for name, w in [("encoder", agent.model.encoder[2].weight), ("critic", agent.critic.out[0].weight)]:
+        bound = (6.0 / sum(w.shape)) ** 0.5  # Xavier-uniform; PyTorch's default would be 1/sqrt(fan_in)
+        assert float(w.abs().max()) <= bound and float(w.std()) == pytest.approx(bound / 3**0.5, rel=0.05), name
+    for w in (agent.actor.net[0].weight, agent.actor.net[2].weight, agent.actor.net[4].weight):  # orthogonal
+        small = w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
+        torch.testing.assert_close(small, torch.eye(small.shape[0]), atol=1e-4, rtol=0)
+
+
 def test_agents_off_the_board_are_not_attended_to():
     torch.manual_seed(0)
     att = AgentAttention(8, 2, 2, dropout=0.0).eval()
