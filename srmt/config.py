@@ -249,10 +249,13 @@ PRESETS["mamba-smoke"] = replace(
     PRESETS["mamba-small-sparse"], task="corridor", episode_steps=6, num_envs=16, rollout=6, total_steps=16 * 6 * 100,
     eval_every=0, log_every=20, checkpoint_every=40,
     mamba=replace(MAMBA_SMALL, min_buffer=200, episodes_per_round=8.0, seq_length=6, batch_seqs=16, model_epochs=4,
-                  entropy=0.01),
+                  entropy=0.01, weight_init="pytorch"),
 )  # fmt: skip
 # (mamba-smoke's entropy bonus is 10x the authors': at 1e-3 the actor collapsed onto "stay" before the
-# world model had learned the rare arrival reward, measured on the corridor.)
+# world model had learned the rare arrival reward, measured on the corridor. Its initialisation is
+# PyTorch's: with the authors' the actor collapsed onto a deterministic policy that never arrives, in
+# 4 of 4 runs of 28.8k agent-steps (seeds 0 and 1; entropy 0.03; the directional reward), against 2 of 2
+# that learned with PyTorch's; see RESULTS.md.)
 
 
 def preset(name: str) -> TrainConfig:

@@ -30,13 +30,14 @@ class MambaAgent(nn.Module):
         self.model = WorldModel(self.obs_dim, cfg)
         self.actor = Actor(cfg)
         self.critic = Critic(cfg)
-        # the authors' initialisation: every weight matrix of the world model and the critic Xavier-uniform,
-        # the actor's orthogonal (gain 1); biases keep PyTorch's defaults
-        for module, init in ((self.model, nn.init.xavier_uniform_), (self.critic, nn.init.xavier_uniform_),
-                             (self.actor, nn.init.orthogonal_)):  # fmt: skip
-            for p in module.parameters():
-                if p.dim() >= 2:
-                    init(p.data)
+        if cfg.weight_init == "authors":
+            # every weight matrix of the world model and the critic Xavier-uniform, the actor's orthogonal
+            # (gain 1); biases keep PyTorch's defaults
+            for module, init in ((self.model, nn.init.xavier_uniform_), (self.critic, nn.init.xavier_uniform_),
+                                 (self.actor, nn.init.orthogonal_)):  # fmt: skip
+                for p in module.parameters():
+                    if p.dim() >= 2:
+                        init(p.data)
 
     @property
     def state_dim(self) -> int:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+WEIGHT_INITS = ("authors", "pytorch")
+
 
 @dataclass(frozen=True)
 class MambaConfig:
@@ -50,6 +52,9 @@ class MambaConfig:
     entropy: float = 1e-3
     """MAMBA: actor entropy bonus, multiplied by entropy_decay after every PPO minibatch"""
     entropy_decay: float = 0.99998
+    weight_init: str = "authors"
+    """MAMBA: authors (every weight matrix Xavier-uniform in the world model and critic, orthogonal in the
+    actor, as the authors' learner does) | pytorch (PyTorch's layer defaults)"""
 
     def validate(self) -> None:
         for name in ("mamba_hidden", "deterministic", "categoricals", "classes", "attention_layers", "attention_heads",
@@ -66,6 +71,8 @@ class MambaConfig:
         for name in ("model_epochs", "agent_epochs", "min_buffer"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be 0 or more, got {getattr(self, name)}")
+        if self.weight_init not in WEIGHT_INITS:
+            raise ValueError(f"weight_init: must be one of {', '.join(WEIGHT_INITS)}, got {self.weight_init!r}")
         if not self.episodes_per_round > 0:
             raise ValueError(f"episodes_per_round: must be greater than 0, got {self.episodes_per_round}")
 
