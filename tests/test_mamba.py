@@ -122,6 +122,29 @@ def test_imagined_rollouts_keep_shapes_and_agent_masks(tmp_path):
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
 
 
+def test_dropout_acts_in_world_model_updates_only(tmp_path):
+    trainer = _bottleneck_trainer(tmp_path, mamba_dropout=0.5)
+    trainer.worker.collect(12)
+    seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
+
+    def imagined(seed: int) -> torch.Tensor:
+        trainer.sampler.manual_seed(seed)  # the draws of z and actions; dropout would draw from torch's global RNG
+        return trainer.imagine(seq)["feature"]
+
+    trainer.update_once()  # collects, then a round of updates
+    assert not trainer.policy.model.training
+    torch.testing.assert_close(imagined(3), imagined(3), rtol=0, atol=0)
+    trainer.policy.model.train()
+    assert not torch.equal(imagined(3), imagined(3))  # the check above can fail
+    trainer._model_step()
+    assert not trainer.policy.model.training
+    before = {k: v.clone() for k, v in trainer.policy.critic.state_dict().items()}
+    trainer._agent_step()  # the target critic ends as the critic after its last minibatch
+    after = trainer.policy.critic.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in after)
+    torch.testing.assert_close(trainer.target_critic.state_dict(), after, rtol=0, atol=0)
+
+
 def test_world_model_fits_a_fixed_batch(tmp_path):
     torch.manual_seed(0)
     # 8 x 8 categoricals and width 32: TINY's 4 x 3 latent is too small to carry the observations

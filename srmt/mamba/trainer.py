@@ -13,7 +13,8 @@ steps go to the replay. Then, once ``min_buffer`` environment steps are stored, 
   jointly; the team reward and discount are the agents' means; lambda-returns from a target critic;
   PPO on the imagined data (``ppo_epochs`` over minibatches of ``ppo_minibatch`` agent-steps,
   normalised advantages, decaying entropy bonus); the critic regresses the returns; the target critic
-  is copied after every minibatch. Adam everywhere, gradients clipped at 100.
+  is the critic as it was after the last minibatch. Adam everywhere, gradients clipped at 100. The
+  world model's dropout acts only in its own updates (eval mode while collecting and imagining).
 
 Differences from the authors' loop: many environments are collected at once (the budget counts
 agent-steps, as for PPO); a time limit is not a terminal state (the discount target is 0 only where an
@@ -120,6 +121,9 @@ class MambaTrainer(Trainer):
     def update_once(self) -> dict[str, float]:
         cfg, m = self.cfg, self.cfg.mamba
         adapt_threads()
+        # the authors' world model is in eval mode (no dropout) while it acts and imagines, in train mode
+        # only for its own updates (_model_step); evaluations in between leave the policy in train mode
+        self.policy.model.eval()
         self.episodes += self.worker.collect(cfg.rollout)
         due = int(self.episodes / m.episodes_per_round) - self.credited
         self.credited += due
@@ -206,8 +210,10 @@ class MambaTrainer(Trainer):
 
     def _model_step(self) -> dict[str, float]:
         m = self.cfg.mamba
+        self.policy.model.train()
         loss, logged = self.model_loss(self.replay.sample(m.batch_seqs, m.seq_length, self.sampler))
         self._step(self.optimizer, self.policy.model.parameters(), loss, "the world-model loss")
+        self.policy.model.eval()
         return logged
 
     def _step(self, optimizer, params, loss: torch.Tensor, what: str) -> None:
@@ -284,12 +290,14 @@ class MambaTrainer(Trainer):
                 self._step(self.actor_optimizer, actor.parameters(), actor_loss, "the actor loss")
                 critic_loss = 0.5 * masked_mean((critic(feature[ids], a_mask) - ret[ids]) ** 2, a_mask)
                 self._step(self.critic_optimizer, critic.parameters(), critic_loss, "the critic loss")
-                self.target_critic.load_state_dict(critic.state_dict())  # MAMBA: target refreshed every minibatch
                 self.entropy *= m.entropy_decay
                 sums["actor_loss"] += float(actor_loss.detach())
                 sums["critic_loss"] += float(critic_loss.detach())
                 sums["actor_entropy"] += float(masked_mean(entropy.detach(), a_mask))
                 n += 1
+        # MAMBA refreshes the target after every minibatch; it is read only above, at the next update's
+        # start, so one copy after the last minibatch is the same
+        self.target_critic.load_state_dict(critic.state_dict())
         sums = {k: v / n for k, v in sums.items()}
         sums["imagined_return"] = float(masked_mean(returns, alive.expand_as(returns)))
         return sums
