@@ -253,9 +253,9 @@ PRESETS["mamba-smoke"] = replace(
 )  # fmt: skip
 # (mamba-smoke's entropy bonus is 10x the authors': at 1e-3 the actor collapsed onto "stay" before the
 # world model had learned the rare arrival reward, measured on the corridor. Its initialisation is
-# PyTorch's: with the authors' the actor collapsed onto a deterministic policy that never arrives, in
-# 4 of 4 runs of 28.8k agent-steps (seeds 0 and 1; entropy 0.03; the directional reward), against 2 of 2
-# that learned with PyTorch's; see RESULTS.md.)
+# PyTorch's: with the authors' the corridor was not learnt in any of 4 runs of 28.8k agent-steps (seeds
+# 0 and 1; entropy 0.03; the directional reward; training CSR at most 0.31), against 2 of 2 runs that
+# learnt it with PyTorch's; see RESULTS.md.)
 
 
 def preset(name: str) -> TrainConfig:

@@ -421,7 +421,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     print(f"srmt sweep: {len(specs)} runs, {len(specs) - len(todo)} finished, {len(todo)} to run, "
           f"{jobs} at a time with {threads or 'adaptive'} thread(s) each", file=sys.stderr)  # fmt: skip
     running: dict[str, tuple[subprocess.Popen, RunSpec, float, object]] = {}  # process, run, start, lock
-    failed, walls, skipped, start = 0, [], [], time.perf_counter()
+    failed, skipped, walls, start = 0, 0, [], time.perf_counter()
     parked_at = time.perf_counter()
     stopping = {"signum": 0}
 
@@ -437,13 +437,12 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 spec = todo.pop(0)
                 lock = claim(work, spec.name)
                 if lock is None:  # two sweeps training one run would write the same folders
-                    skipped.append(spec.name)
+                    skipped += 1
                     print(f"skipped  {spec.name}: another sweep is training it ({work / spec.name}.lock)",
                           file=sys.stderr, flush=True)  # fmt: skip
                     continue
                 cmd = [sys.executable, "-m", "srmt.sweep", json.dumps({**spec.__dict__, "work": str(work),
                        "out": str(out), "total_steps": total_steps, "threads": threads})]  # fmt: skip
-                work.mkdir(parents=True, exist_ok=True)
                 with open(work / f"{spec.name}.stderr", "a") as log:  # the child keeps its own handle
                     proc = subprocess.Popen(cmd, stdout=log, stderr=log)
                 running[spec.name] = (proc, spec, time.perf_counter(), lock)
@@ -485,7 +484,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
             signal.signal(s, h)
         write_progress(out, specs)
     if skipped:
-        print(f"srmt sweep: {len(skipped)} run(s) left to the sweep that is training them; run the same command "
+        print(f"srmt sweep: {skipped} run(s) left to the sweep that is training them; run the same command "
               "again after it to finish the grid", file=sys.stderr)  # fmt: skip
     if stopping["signum"]:
         name, took = signal.Signals(stopping["signum"]).name, (time.perf_counter() - start) / 60
@@ -505,8 +504,9 @@ def _park_running(folder: Path, parked: Path) -> None:
 
 
 def claim(work: Path, name: str):
-    """An open file holding an exclusive lock on ``work/<name>.lock``, or None while another process
-    (a second sweep on the same ``--work``) holds it. The lock goes with the holder, even a killed one."""
+    """An open file holding an exclusive lock on ``work/<name>.lock`` (``work`` created if need be), or
+    None while another process (a second sweep on the same ``--work``) holds it. The lock goes with the
+    holder, even a killed one."""
     work.mkdir(parents=True, exist_ok=True)
     handle = open(work / f"{name}.lock", "a")  # noqa: SIM115 (held while the run trains, closed by the sweep)
     try:

@@ -131,13 +131,17 @@ def test_dropout_acts_in_world_model_updates_only(tmp_path):
         trainer.sampler.manual_seed(seed)  # the draws of z and actions; dropout would draw from torch's global RNG
         return trainer.imagine(seq)["feature"]
 
-    trainer.update_once()  # collects, then a round of updates
+    trainer.policy.train()  # as an evaluation leaves it
+    trainer.update_once()  # collects (and trains once enough episodes have finished)
     assert not trainer.policy.model.training
     torch.testing.assert_close(imagined(3), imagined(3), rtol=0, atol=0)
     trainer.policy.model.train()
     assert not torch.equal(imagined(3), imagined(3))  # the check above can fail
+    modes, model_loss = [], trainer.model_loss
+    trainer.model_loss = lambda seq: (modes.append(trainer.policy.model.training), model_loss(seq))[1]
+    trainer.policy.model.eval()
     trainer._model_step()
-    assert not trainer.policy.model.training
+    assert modes == [True] and not trainer.policy.model.training  # dropout in the update, and only there
     before = {k: v.clone() for k, v in trainer.policy.critic.state_dict().items()}
     trainer._agent_step()  # the target critic ends as the critic after its last minibatch
     after = trainer.policy.critic.state_dict()
