@@ -26,6 +26,12 @@ class EnvBenchConfig:
     agents: int = 64  # random maps: agents
 
 
+# Every benchmark reports the best of three windows. A shared host's speed drifts within minutes: the
+# 128-agent soft r=7 engine step on one thread ran 476k agent-steps/s idle and 710k a minute later
+# beside a busy loop (2026-12-17). The best window is the code's speed; a steady competitor, like
+# ``--load``, slows every window alike, so it still shows.
+WINDOWS = 3
+
 ENV_BENCHES = (
     EnvBenchConfig("bottleneck-L20 (2 agents, r=2, block_both, finish)", "block_both", "finish", 2, 1024),
     EnvBenchConfig("random-32x32-d0.3 (64 agents, r=5, soft, restart)", "soft", "restart", 5, 64),
@@ -72,7 +78,7 @@ def bench_ours(cfg: EnvBenchConfig, seconds: float, device: str = "cpu", steps: 
     def step():
         env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=device))
 
-    rate = calls_per_second(step, seconds, warmup=5)
+    rate = calls_per_second(step, seconds, warmup=5, windows=WINDOWS)
     if device != "cpu":
         torch.cuda.synchronize()
     return rate * env.B * env.N
@@ -88,13 +94,13 @@ def bench_pogema(cfg: EnvBenchConfig, seconds: float, steps: int = 128) -> float
     env.reset()
     rng = np.random.default_rng(0)
     n_agents = layout.num_agents
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
+
+    def step():
         _, _, term, trunc, _ = env.step(rng.integers(0, 5, size=n_agents).tolist())
-        n += 1
         if all(term) or all(trunc):
             env.reset()
-    return n * n_agents / (time.perf_counter() - start)
+
+    return calls_per_second(step, seconds, warmup=0, windows=WINDOWS) * n_agents
 
 
 def resident_mb() -> float | None:
@@ -119,7 +125,7 @@ def _header(bench: str, device: str, load: int, **extra) -> dict:
     import os
 
     return {"bench": bench, "device": device, "torch_threads": torch.get_num_threads(), "load": load,
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "(unset)"), **extra}  # fmt: skip
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "(unset)"), "windows": WINDOWS, **extra}  # fmt: skip
 
 
 def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = False, load: int = 0) -> list[dict]:
@@ -143,15 +149,19 @@ def run_env_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = Fal
     return results
 
 
-def calls_per_second(fn, seconds: float, warmup: int = 1) -> float:
-    """How often ``fn()`` runs per second, measured for about ``seconds`` after ``warmup`` calls."""
+def calls_per_second(fn, seconds: float, warmup: int = 1, windows: int = 1) -> float:
+    """How often ``fn()`` runs per second, measured for about ``seconds`` after ``warmup`` calls: the
+    best rate of ``windows`` equal, consecutive windows (see ``WINDOWS``)."""
     for _ in range(warmup):
         fn()
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        fn()
-        n += 1
-    return n / (time.perf_counter() - start)
+    best = 0.0
+    for _ in range(windows):
+        n, start = 0, time.perf_counter()
+        while n == 0 or time.perf_counter() - start < seconds / windows:
+            fn()
+            n += 1
+        best = max(best, n / (time.perf_counter() - start))
+    return best
 
 
 def _fwd_bwd(policy, obs, actions, state, reset, active) -> None:
@@ -187,7 +197,9 @@ def run_model_bench(
             * envs
             * 2
             * calls_per_second(
-                lambda p=policy, o=obs, a=actions, s=state, r=reset, act=active: _fwd_bwd(p, o, a, s, r, act), seconds
+                lambda p=policy, o=obs, a=actions, s=state, r=reset, act=active: _fwd_bwd(p, o, a, s, r, act),
+                seconds,
+                windows=WINDOWS,
             )
         )
         results.append({"core": core, "fwd_bwd_agent_steps_per_s": round(rate)})
@@ -223,7 +235,7 @@ def run_train_bench(
             for _ in range(2):
                 trainer.update_once()
             before = resident_mb()
-            rate = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=0)
+            rate = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=0, windows=WINDOWS)
             after = resident_mb()
         growth = None if before is None else round(after - before, 1)
         results.append({"core": core, "train_agent_steps_per_s": round(rate), "rss_growth_mb": growth,
