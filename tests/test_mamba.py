@@ -76,6 +76,35 @@ def test_weights_start_as_the_authors_initialise_them():
         MambaConfig(weight_init="he").validate()
 
 
+def test_agent_attention_is_pytorchs_transformer_encoder():
+    """The written-out layers start with nn.TransformerEncoder's weights (same names, same random draws)
+    and compute what it computes, forward and backward; dropout acts in train mode only."""
+    from torch import nn
+
+    torch.manual_seed(3)
+    ours = AgentAttention(16, 4, 2, dropout=0.1)
+    torch.manual_seed(3)
+    layer = nn.TransformerEncoderLayer(16, 4, dim_feedforward=16, dropout=0.1, batch_first=True)
+    ref = nn.TransformerEncoder(layer, 2, enable_nested_tensor=False)
+    theirs = {f"layers.{k}": v for k, v in ref.state_dict().items()}
+    assert ours.state_dict().keys() == theirs.keys()
+    assert all(torch.equal(v, theirs[k]) for k, v in ours.state_dict().items())
+    x = torch.randn(5, 3, 16, requires_grad=True)
+    alive = torch.tensor([[1, 1, 0], [1, 0, 0], [0, 0, 0], [1, 1, 1], [0, 1, 1]], dtype=torch.bool)
+    hidden = ~alive & alive.any(1, keepdim=True)  # the environment with nobody left attends to all
+    for module in (ours, ref):
+        module.eval()
+    y = ours(x, alive)
+    y_ref = ref(x + ours.position[:3], src_key_padding_mask=hidden)
+    torch.testing.assert_close(y, y_ref)
+    (g,) = torch.autograd.grad(y.square().sum(), x)
+    (g_ref,) = torch.autograd.grad(y_ref.square().sum(), x)
+    torch.testing.assert_close(g, g_ref)
+    assert torch.equal(ours(x, alive), y)
+    ours.train()
+    assert not torch.allclose(ours(x, alive), y)
+
+
 def test_agents_off_the_board_are_not_attended_to():
     torch.manual_seed(0)
     att = AgentAttention(8, 2, 2, dropout=0.0).eval()

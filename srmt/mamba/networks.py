@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -59,6 +60,63 @@ def _sinusoids(rows: int, width: int) -> torch.Tensor:
     return table
 
 
+class AgentSelfAttention(nn.Module):
+    """Multi-head self-attention over the agents, with ``nn.MultiheadAttention``'s parameters (one packed
+    input projection, then ``out_proj``), initialised as it initialises them."""
+
+    def __init__(self, width: int, heads: int, dropout: float):
+        super().__init__()
+        if width % heads:
+            raise ValueError(f"attention_heads: {heads} does not divide the width {width}")
+        self.heads, self.dropout = heads, dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * width, width))
+        self.in_proj_bias = nn.Parameter(torch.zeros(3 * width))
+        self.out_proj = nn.Linear(width, width)
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def forward(self, x: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
+        """x (M, N, W), attend (M, N) bool: the agents that may be attended to -> (M, N, W)"""
+        M, N, W = x.shape
+        qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(M, N, 3, self.heads, W // self.heads)
+        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # (M, heads, N, W / heads) each
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=attend[:, None, None, :],
+                                           dropout_p=self.dropout if self.training else 0.0)  # fmt: skip
+        return self.out_proj(y.transpose(1, 2).reshape(M, N, W))
+
+
+class AgentLayer(nn.Module):
+    """``nn.TransformerEncoderLayer(width, heads, dim_feedforward=width, dropout, batch_first=True)``
+    (post-LN, ReLU) written out: the same parameters, initialisation and maths, without the general
+    module's checks and layout changes, which cost much next to the arithmetic on a few agents. A
+    ``mamba-small`` training round on the Bottleneck (8 world-model updates, one actor-critic update)
+    took 2.40 s instead of 2.64 (one thread, mean of three alternating pairs, beside other jobs)."""
+
+    def __init__(self, width: int, heads: int, dropout: float):
+        super().__init__()
+        self.dropout = dropout
+        self.self_attn = AgentSelfAttention(width, heads, dropout)
+        self.linear1 = nn.Linear(width, width)
+        self.linear2 = nn.Linear(width, width)
+        self.norm1 = nn.LayerNorm(width)
+        self.norm2 = nn.LayerNorm(width)
+
+    def forward(self, x: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
+        p, train = self.dropout, self.training
+        x = self.norm1(x + F.dropout(self.self_attn(x, attend), p, train))
+        return self.norm2(x + F.dropout(self.linear2(F.dropout(F.relu(self.linear1(x)), p, train)), p, train))
+
+
+class _LayerStack(nn.Module):
+    """The layers under the names ``nn.TransformerEncoder`` gives them (``layers.<i>``), so that
+    checkpoints written when the agent attention was built from it still load."""
+
+    def __init__(self, layer: AgentLayer, count: int):
+        super().__init__()
+        # copies of one layer: they start equal, as nn.TransformerEncoder's do
+        self.layers = nn.ModuleList([copy.deepcopy(layer) for _ in range(count)])
+
+
 class AgentAttention(nn.Module):
     """Transformer layers over the agents of each environment (post-LN, ReLU, feed-forward as wide as
     the model), agents told apart by a sinusoidal encoding of their index. Agents not on the board are
@@ -67,16 +125,18 @@ class AgentAttention(nn.Module):
     def __init__(self, width: int, heads: int, layers: int, dropout: float):
         super().__init__()
         self.register_buffer("position", _sinusoids(MAX_AGENTS, width), persistent=False)
-        layer = nn.TransformerEncoderLayer(width, heads, dim_feedforward=width, dropout=dropout, batch_first=True)
-        self.layers = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.layers = _LayerStack(AgentLayer(width, heads, dropout), layers)
 
     def forward(self, x: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
         """x (M, N, W), alive (M, N) bool -> (M, N, W)"""
         N = x.shape[1]
         if N > MAX_AGENTS:
             raise ValueError(f"agents: MAMBA's position table has {MAX_AGENTS} rows, got {N} agents")
-        hidden = ~alive & alive.any(1, keepdim=True)  # an environment with nobody left attends to all
-        return self.layers(x + self.position[:N], src_key_padding_mask=hidden)
+        attend = alive | ~alive.any(1, keepdim=True)  # an environment with nobody left attends to all
+        x = x + self.position[:N]
+        for layer in self.layers.layers:
+            x = layer(x, attend)
+        return x
 
 
 def _mlp(sizes: list[int], activation=nn.ReLU) -> nn.Sequential:
