@@ -151,6 +151,30 @@ def test_imagined_rollouts_keep_shapes_and_agent_masks(tmp_path):
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
 
 
+def test_returns_bootstrap_from_the_critic_as_the_last_update_left_it(tmp_path, monkeypatch):
+    import copy
+
+    from srmt.mamba import trainer as mamba_trainer
+
+    trainer = _bottleneck_trainer(tmp_path)
+    trainer.worker.collect(12)
+    trainer._agent_step()  # a first update, so that the critic is no longer its initialisation
+    seen: dict = {}
+    imagine, returns = trainer.imagine, mamba_trainer.lambda_returns
+    trainer.imagine = lambda seq: seen.setdefault("im", imagine(seq))
+    monkeypatch.setattr(mamba_trainer, "lambda_returns",
+                        lambda r, d, value, g, lam: returns(r, d, seen.setdefault("value", value), g, lam))  # fmt: skip
+    critic = copy.deepcopy(trainer.policy.critic)
+    trainer._agent_step()
+    im = seen["im"]
+    H1, M, N, _ = im["feature"].shape
+    with torch.no_grad():
+        expected = critic(im["feature"].flatten(0, 1), im["alive"].repeat(H1, 1)).reshape(H1, M, N)
+    torch.testing.assert_close(seen["value"], expected)
+    after = trainer.policy.critic.state_dict()
+    assert any(not torch.equal(v, after[k]) for k, v in critic.state_dict().items())  # and the step trains it
+
+
 def test_dropout_acts_in_world_model_updates_only(tmp_path):
     trainer = _bottleneck_trainer(tmp_path, mamba_dropout=0.5)
     trainer.worker.collect(12)
@@ -171,11 +195,6 @@ def test_dropout_acts_in_world_model_updates_only(tmp_path):
     trainer.policy.model.eval()
     trainer._model_step()
     assert modes == [True] and not trainer.policy.model.training  # dropout in the update, and only there
-    before = {k: v.clone() for k, v in trainer.policy.critic.state_dict().items()}
-    trainer._agent_step()  # the target critic ends as the critic after its last minibatch
-    after = trainer.policy.critic.state_dict()
-    assert any(not torch.equal(before[k], after[k]) for k in after)
-    torch.testing.assert_close(trainer.target_critic.state_dict(), after, rtol=0, atol=0)
 
 
 def test_world_model_fits_a_fixed_batch(tmp_path):
@@ -232,8 +251,6 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
     resumed = make_trainer(replace(cfg, total_steps=16 * 6 * 12), run, resume=True, progress=False)
     assert (resumed.update, resumed.episodes, resumed.rounds) == (8, first.episodes, first.rounds)
     assert resumed.entropy == first.entropy
-    for k, v in first.target_critic.state_dict().items():
-        torch.testing.assert_close(resumed.target_critic.state_dict()[k], v)
     resumed.run()
     assert load_checkpoint(run)["update"] == 12
     rows = list(csv.DictReader((run / "log.csv").open()))  # MAMBA's own losses in the CSV, not PPO's

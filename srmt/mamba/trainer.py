@@ -10,10 +10,12 @@ steps go to the replay. Then, once ``min_buffer`` environment steps are stored, 
 - world model: KL (balanced) + observation (summed over its features) + reward + discount + action
   ("info") losses, weights 1;
 - actor-critic: from every posterior state of the batch, ``horizon`` imagined steps of all agents
-  jointly; the team reward and discount are the agents' means; lambda-returns from a target critic;
-  PPO on the imagined data (``ppo_epochs`` over minibatches of ``ppo_minibatch`` agent-steps,
-  normalised advantages, decaying entropy bonus); the critic regresses the returns; the target critic
-  is the critic as it was after the last minibatch. Adam everywhere, gradients clipped at 100. The
+  jointly; the team reward and discount are the agents' means; lambda-returns bootstrapped from the
+  critic as the last update left it; PPO on the imagined data (``ppo_epochs`` over minibatches of
+  ``ppo_minibatch`` agent-steps, normalised advantages, decaying entropy bonus); the critic regresses
+  the returns. (The authors' learner keeps an "old critic" for this, refreshed after every minibatch,
+  so that when returns are computed it is the critic itself, which SMAC runs use directly; one
+  critic pass serves returns and advantages.) Adam everywhere, gradients clipped at 100. The
   world model's dropout acts only in its own updates (eval mode while collecting and imagining).
 
 Differences from the authors' loop: many environments are collected at once (the budget counts
@@ -22,8 +24,6 @@ agent reached its goal); sequences start from the zero state. A resumed run star
 """
 
 from __future__ import annotations
-
-import copy
 
 import torch
 from torch.nn import functional as F
@@ -105,9 +105,6 @@ class MambaTrainer(Trainer):
         if self.ctx.world > 1:
             raise ValueError("algo: mamba trains in one process; torchrun is for PPO")
         self.policy = MambaAgent(cfg.model, m).to(self.device)
-        self.target_critic = copy.deepcopy(self.policy.critic)
-        for p in self.target_critic.parameters():
-            p.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.policy.model.parameters(), lr=m.model_lr)  # the world model's
         self.actor_optimizer = torch.optim.Adam(self.policy.actor.parameters(), lr=m.actor_lr, weight_decay=1e-5)
         self.critic_optimizer = torch.optim.Adam(self.policy.critic.parameters(), lr=m.critic_lr)
@@ -261,10 +258,9 @@ class MambaTrainer(Trainer):
         H1, M, N, Fe = im["feature"].shape
         alive = im["alive"]
         with torch.no_grad():
-            target_value = self.target_critic(im["feature"].flatten(0, 1), alive.repeat(H1, 1)).reshape(H1, M, N)
-            returns = lambda_returns(im["reward"][..., None], im["discount"][..., None], target_value, gamma, m.lam)
-            value = critic(im["feature"][:-1].flatten(0, 1), alive.repeat(H1 - 1, 1)).reshape(H1 - 1, M, N)
-            advantage = returns - value
+            value = critic(im["feature"].flatten(0, 1), alive.repeat(H1, 1)).reshape(H1, M, N)
+            returns = lambda_returns(im["reward"][..., None], im["discount"][..., None], value, gamma, m.lam)
+            advantage = returns - value[:-1]
             mask = alive.expand(H1 - 1, M, N)
             mean = masked_mean(advantage, mask)
             std = masked_mean((advantage - mean) ** 2, mask).sqrt()
@@ -295,9 +291,6 @@ class MambaTrainer(Trainer):
                 sums["critic_loss"] += float(critic_loss.detach())
                 sums["actor_entropy"] += float(masked_mean(entropy.detach(), a_mask))
                 n += 1
-        # MAMBA refreshes the target after every minibatch; it is read only above, at the next update's
-        # start, so one copy after the last minibatch is the same
-        self.target_critic.load_state_dict(critic.state_dict())
         sums = {k: v / n for k, v in sums.items()}
         sums["imagined_return"] = float(masked_mean(returns, alive.expand_as(returns)))
         return sums
@@ -310,7 +303,6 @@ class MambaTrainer(Trainer):
         payload.update(
             actor_optimizer=self.actor_optimizer.state_dict(),
             critic_optimizer=self.critic_optimizer.state_dict(),
-            target_critic=self.target_critic.state_dict(),
             mamba_counters=torch.tensor([self.episodes, self.rounds, self.credited]),
             mamba_entropy=self.entropy,
         )
@@ -318,8 +310,8 @@ class MambaTrainer(Trainer):
 
     def _restore(self, data: dict) -> None:
         super()._restore(data)
+        # (older checkpoints also hold a "target_critic": a copy of the critic, not needed)
         self.actor_optimizer.load_state_dict(data["actor_optimizer"])
         self.critic_optimizer.load_state_dict(data["critic_optimizer"])
-        self.target_critic.load_state_dict(data["target_critic"])
         self.episodes, self.rounds, self.credited = (int(v) for v in data["mamba_counters"])
         self.entropy = float(data["mamba_entropy"])
