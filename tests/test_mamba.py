@@ -16,7 +16,7 @@ from srmt.checkpoint import load_checkpoint
 from srmt.config import preset
 from srmt.mamba.agent import MambaAgent
 from srmt.mamba.config import MambaConfig
-from srmt.mamba.networks import AgentAttention, balanced_kl, sample_categoricals
+from srmt.mamba.networks import SMALL_TEAM, AgentAttention, balanced_kl, sample_categoricals
 from srmt.mamba.replay import SequenceReplay
 from srmt.mamba.trainer import MambaTrainer
 from srmt.training import make_trainer, policy_from_checkpoint
@@ -89,20 +89,23 @@ def test_agent_attention_is_pytorchs_transformer_encoder():
     theirs = {f"layers.{k}": v for k, v in ref.state_dict().items()}
     assert ours.state_dict().keys() == theirs.keys()
     assert all(torch.equal(v, theirs[k]) for k, v in ours.state_dict().items())
-    x = torch.randn(5, 3, 16, requires_grad=True)
-    alive = torch.tensor([[1, 1, 0], [1, 0, 0], [0, 0, 0], [1, 1, 1], [0, 1, 1]], dtype=torch.bool)
-    hidden = ~alive & alive.any(1, keepdim=True)  # the environment with nobody left attends to all
     for module in (ours, ref):
         module.eval()
-    y = ours(x, alive)
-    y_ref = ref(x + ours.position[:3], src_key_padding_mask=hidden)
-    torch.testing.assert_close(y, y_ref)
-    (g,) = torch.autograd.grad(y.square().sum(), x)
-    (g_ref,) = torch.autograd.grad(y_ref.square().sum(), x)
-    torch.testing.assert_close(g, g_ref)
-    assert torch.equal(ours(x, alive), y)
-    ours.train()
-    assert not torch.allclose(ours(x, alive), y)
+    for N in (3, SMALL_TEAM + 4):  # both attention kernels
+        x = torch.randn(5, N, 16, requires_grad=True)
+        alive = torch.rand(5, N, generator=torch.Generator().manual_seed(N)) < 0.6
+        alive[0], alive[1, 1:] = False, False  # nobody left (attends to all), and one agent alone
+        hidden = ~alive & alive.any(1, keepdim=True)
+        y = ours(x, alive)
+        y_ref = ref(x + ours.position[:N], src_key_padding_mask=hidden)
+        torch.testing.assert_close(y, y_ref)
+        (g,) = torch.autograd.grad(y.square().sum(), x)
+        (g_ref,) = torch.autograd.grad(y_ref.square().sum(), x)
+        torch.testing.assert_close(g, g_ref)
+        assert torch.equal(ours(x, alive), y)
+        ours.train()
+        assert not torch.allclose(ours(x, alive), y)
+        ours.eval()
 
 
 def test_agents_off_the_board_are_not_attended_to():

@@ -19,6 +19,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ..models.blocks import attend as attend_heads
+from ..models.blocks import head_sums
 from ..models.policy import NUM_ACTIONS
 from .config import MambaConfig
 
@@ -60,6 +62,13 @@ def _sinusoids(rows: int, width: int) -> torch.Tensor:
     return table
 
 
+# Teams up to this size attend with ``srmt.models.blocks.attend`` (products summed per head, no head axis
+# split off), larger ones with PyTorch's fused attention: on the Bottleneck's two agents the first made
+# the actor-critic update 7% and a world-model update 9% faster (one thread, three alternating pairs),
+# but it holds a (worlds, N, N, width) product: 840 MB for 800 imagined worlds of 64 agents at width 64.
+SMALL_TEAM = 8
+
+
 class AgentSelfAttention(nn.Module):
     """Multi-head self-attention over the agents, with ``nn.MultiheadAttention``'s parameters (one packed
     input projection, then ``out_proj``), initialised as it initialises them."""
@@ -74,15 +83,22 @@ class AgentSelfAttention(nn.Module):
         self.out_proj = nn.Linear(width, width)
         nn.init.xavier_uniform_(self.in_proj_weight)
         nn.init.zeros_(self.out_proj.bias)
+        sums = head_sums(width, heads)
+        self.register_buffer("sums", sums * (width // heads) ** -0.5, persistent=False)
+        self.register_buffer("spread", sums.T.contiguous(), persistent=False)
 
     def forward(self, x: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
         """x (M, N, W), attend (M, N) bool: the agents that may be attended to -> (M, N, W)"""
         M, N, W = x.shape
-        qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(M, N, 3, self.heads, W // self.heads)
-        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # (M, heads, N, W / heads) each
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=attend[:, None, None, :],
-                                           dropout_p=self.dropout if self.training else 0.0)  # fmt: skip
-        return self.out_proj(y.transpose(1, 2).reshape(M, N, W))
+        p = self.dropout if self.training else 0.0
+        qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias)  # (M, N, 3W): queries, keys, values
+        if N <= SMALL_TEAM:
+            y = attend_heads(qkv[..., :W], qkv[..., W:], ~attend[:, None, :, None], self.sums, self.spread, p)
+        else:
+            q, k, v = qkv.view(M, N, 3, self.heads, W // self.heads).permute(2, 0, 3, 1, 4).unbind(0)  # (M, h, N, W/h)
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=attend[:, None, None, :], dropout_p=p)
+            y = y.transpose(1, 2).reshape(M, N, W)
+        return self.out_proj(y)
 
 
 class AgentLayer(nn.Module):
