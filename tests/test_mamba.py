@@ -154,6 +154,22 @@ def test_imagined_rollouts_keep_shapes_and_agent_masks(tmp_path):
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
 
 
+def test_imagined_reward_and_discount_follow_each_transition(tmp_path):
+    # predicted from [z before the step, h after it], as the world model is trained (model_loss)
+    trainer = _bottleneck_trainer(tmp_path)
+    trainer.worker.collect(12)
+    im = trainer.imagine(trainer.replay.sample(6, 5, trainer.sampler))
+    f, S, model = im["feature"], TINY.stoch, trainer.policy.model
+    after = torch.cat([f[:-1, ..., :S], f[1:, ..., S:]], -1)  # (H, M, N, F)
+    weight = im["alive"].float() / im["alive"].sum(1, keepdim=True)
+    with torch.no_grad():
+        reward = (model.reward_head(after).squeeze(-1) * weight).sum(-1)
+        discount = (torch.sigmoid(model.discount_head(after).squeeze(-1)) * weight).sum(-1)
+    torch.testing.assert_close(im["reward"], reward)
+    torch.testing.assert_close(im["discount"], discount)
+    assert not torch.allclose(f[1:, ..., :S], f[:-1, ..., :S])  # z is redrawn each step: the pairing matters
+
+
 def test_returns_bootstrap_from_the_critic_as_the_last_update_left_it(tmp_path, monkeypatch):
     import copy
 

@@ -162,7 +162,7 @@ class MambaTrainer(Trainer):
         zeros_z = torch.zeros(B, N, cfg.stoch, device=obs.device)
         zeros_a = torch.zeros(B, N, NUM_ACTIONS, device=obs.device)
         embed = model.encoder(obs)  # (L, B, N, H)
-        hs, zs, posts, priors, after = [], [], [], [], []
+        hs, zs, posts, after = [], [], [], []
         h = model.transition(zeros_h, zeros_z, zeros_a, alive[0])  # every sequence starts from the zero state
         z = zeros_z
         for t in range(L):
@@ -175,10 +175,11 @@ class MambaTrainer(Trainer):
                     h[ids] = model.transition(zeros_h[ids], zeros_z[ids], zeros_a[ids], alive[t][ids])
             post = model.posterior(h, embed[t])
             z = sample_categoricals(post, self.sampler if sample else None, mode=not sample)
-            hs.append(h), zs.append(z), posts.append(post), priors.append(model.prior(h))
+            hs.append(h), zs.append(z), posts.append(post)
         after.append(model.transition(h, z, F.one_hot(action[L - 1], NUM_ACTIONS).float(), alive[L - 1]))
-        stack = torch.stack
-        return stack(hs), stack(zs), stack(priors), stack(posts), stack(after)
+        h = torch.stack(hs)
+        # the prior feeds nothing back into the filter: one call for all steps, not one per step
+        return h, torch.stack(zs), model.prior(h), torch.stack(posts), torch.stack(after)
 
     def model_loss(self, seq: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         model, m = self.policy.model, self.cfg.mamba
@@ -233,23 +234,25 @@ class MambaTrainer(Trainer):
         alive = seq["alive"].flatten(0, 1)  # (M, N), M = L * B imagined worlds
         keep = alive.any(1)
         h, z, alive = h.flatten(0, 1)[keep], z.flatten(0, 1)[keep], alive[keep]
-        features, actions, log_probs, rewards, discounts = [torch.cat([z, h], -1)], [], [], [], []
+        features, actions, log_probs, afters = [torch.cat([z, h], -1)], [], [], []
         for _ in range(m.horizon):
             logits = actor(features[-1])
             probs = torch.softmax(logits, -1)
             action = torch.multinomial(probs.reshape(-1, NUM_ACTIONS), 1, generator=self.sampler).reshape(alive.shape)
             log_probs.append(torch.log_softmax(logits, -1).gather(-1, action[..., None]).squeeze(-1))
             h = model.transition(h, z, F.one_hot(action, NUM_ACTIONS).float(), alive)
-            after = torch.cat([z, h], -1)
-            weight = alive.float() / alive.sum(1, keepdim=True)  # the team's: the mean over agents on the board
-            rewards.append((model.reward_head(after).squeeze(-1) * weight).sum(1))
-            discounts.append((torch.sigmoid(model.discount_head(after).squeeze(-1)) * weight).sum(1))
+            afters.append(torch.cat([z, h], -1))  # what reward and discount are predicted from
             z = sample_categoricals(model.prior(h), self.sampler)
             actions.append(action)
             features.append(torch.cat([z, h], -1))
-        stack = torch.stack
-        return {"feature": stack(features), "action": stack(actions), "log_prob": stack(log_probs),
-                "reward": stack(rewards), "discount": stack(discounts), "alive": alive}  # fmt: skip
+        # The heads feed nothing back: one call for all imagined steps. The team's reward and discount
+        # are the means over the agents on the board.
+        after = torch.stack(afters)  # (H, M, N, F)
+        weight = alive.float() / alive.sum(1, keepdim=True)  # (M, N)
+        rewards = (model.reward_head(after).squeeze(-1) * weight).sum(-1)  # (H, M)
+        discounts = (torch.sigmoid(model.discount_head(after).squeeze(-1)) * weight).sum(-1)
+        return {"feature": torch.stack(features), "action": torch.stack(actions), "log_prob": torch.stack(log_probs),
+                "reward": rewards, "discount": discounts, "alive": alive}  # fmt: skip
 
     def _agent_step(self) -> dict[str, float]:
         m, gamma = self.cfg.mamba, self.cfg.gamma
