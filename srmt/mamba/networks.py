@@ -20,7 +20,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ..models.blocks import attend as attend_heads
-from ..models.blocks import head_sums
+from ..models.blocks import head_matrices
 from ..models.policy import NUM_ACTIONS
 from .config import MambaConfig
 
@@ -64,8 +64,9 @@ def _sinusoids(rows: int, width: int) -> torch.Tensor:
 
 # Teams up to this size attend with ``srmt.models.blocks.attend`` (products summed per head, no head axis
 # split off), larger ones with PyTorch's fused attention: on the Bottleneck's two agents the first made
-# the actor-critic update 7% and a world-model update 9% faster (one thread, three alternating pairs),
-# but it holds a (worlds, N, N, width) product: 840 MB for 800 imagined worlds of 64 agents at width 64.
+# the actor-critic update 7% and a world-model update 9% faster (one thread, three alternating pairs,
+# beside other jobs), but it holds a (worlds, N, N, width) product, which for 800 imagined worlds of 64
+# agents at width 64 would be 840 MB.
 SMALL_TEAM = 8
 
 
@@ -75,17 +76,15 @@ class AgentSelfAttention(nn.Module):
 
     def __init__(self, width: int, heads: int, dropout: float):
         super().__init__()
-        if width % heads:
-            raise ValueError(f"attention_heads: {heads} does not divide the width {width}")
+        sums, spread = head_matrices(width, heads)
         self.heads, self.dropout = heads, dropout
         self.in_proj_weight = nn.Parameter(torch.empty(3 * width, width))
         self.in_proj_bias = nn.Parameter(torch.zeros(3 * width))
         self.out_proj = nn.Linear(width, width)
         nn.init.xavier_uniform_(self.in_proj_weight)
         nn.init.zeros_(self.out_proj.bias)
-        sums = head_sums(width, heads)
-        self.register_buffer("sums", sums * (width // heads) ** -0.5, persistent=False)
-        self.register_buffer("spread", sums.T.contiguous(), persistent=False)
+        self.register_buffer("sums", sums, persistent=False)
+        self.register_buffer("spread", spread, persistent=False)
 
     def forward(self, x: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
         """x (M, N, W), attend (M, N) bool: the agents that may be attended to -> (M, N, W)"""

@@ -26,9 +26,14 @@ def softmax(x: torch.Tensor, dim: int) -> torch.Tensor:
     return e / e.sum(dim, keepdim=True)
 
 
-def head_sums(dim: int, heads: int) -> torch.Tensor:
-    """(dim, heads) 0/1: feature i belongs to head i // (dim / heads)."""
-    return (torch.arange(dim)[:, None] // (dim // heads) == torch.arange(heads)).float()
+def head_matrices(dim: int, heads: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """What ``attend`` takes for ``heads`` heads over ``dim`` features: ``sums`` (dim, heads), 1 / sqrt(head
+    width) where feature i belongs to head i // (dim / heads), else 0; and ``spread`` (heads, dim), the
+    same 0/1 pattern transposed."""
+    if dim % heads:
+        raise ValueError(f"heads: {heads} does not divide the width {dim}")
+    member = (torch.arange(dim)[:, None] // (dim // heads) == torch.arange(heads)).float()
+    return member * (dim // heads) ** -0.5, member.T.contiguous()
 
 
 def attend(
@@ -40,9 +45,8 @@ def attend(
     dropout: float,
 ) -> torch.Tensor:
     """Multi-head softmax attention written out: q (M, Lq, D); kv (M, Lk, 2D), keys then values;
-    ``blocked`` broadcastable to (M, Lq, Lk, 1), True = may not attend; ``sums`` (D, heads) =
-    ``head_sums`` / sqrt(head width) and ``spread`` (heads, D) = ``head_sums`` transposed. Returns
-    (M, Lq, D).
+    ``blocked`` broadcastable to (M, Lq, Lk, 1), True = may not attend; ``sums`` (D, heads) and
+    ``spread`` (heads, D) from ``head_matrices``. Returns (M, Lq, D).
 
     Our sequences are short (history + 2 tokens, or the agents of one environment) and the heads
     narrow (4 features). There, batched matrix products of (Lq, d) x (d, Lk) blocks, and the
@@ -70,15 +74,13 @@ class Attention(nn.Module):
 
     def __init__(self, dim: int, heads: int, dropout: float):
         super().__init__()
-        if dim % heads:
-            raise ValueError(f"heads: {heads} does not divide the width {dim}")
+        sums, spread = head_matrices(dim, heads)
         self.heads, self.dropout = heads, dropout
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
-        sums = head_sums(dim, heads)
-        self.register_buffer("sums", sums * (dim // heads) ** -0.5, persistent=False)
-        self.register_buffer("spread", sums.T.contiguous(), persistent=False)
+        self.register_buffer("sums", sums, persistent=False)
+        self.register_buffer("spread", spread, persistent=False)
 
     def forward(self, x: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """x (M, Lq, D), context (M, Lk, D), mask broadcastable to (M, Lq, Lk), True = attend."""
