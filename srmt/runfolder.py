@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
 import shutil
 import signal
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -81,3 +84,21 @@ def stop_signals() -> Iterator[_Flag]:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def stop_with_parent(parent: int) -> None:
+    """Asks the kernel for a SIGTERM when ``parent`` dies (Linux; elsewhere nothing). A sweep starts its
+    runs in their own session, so that a signal to the terminal's process group reaches them once, through
+    the sweep; this keeps a run from training on unwatched when the sweep itself is killed outright: it
+    stops as on any SIGTERM, with a checkpoint."""
+    if sys.platform != "linux":
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the request: nothing started yet, nothing to save
+        os.kill(os.getpid(), signal.SIGTERM)

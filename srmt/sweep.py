@@ -441,10 +441,14 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                     print(f"skipped  {spec.name}: another sweep is training it ({work / spec.name}.lock)",
                           file=sys.stderr, flush=True)  # fmt: skip
                     continue
-                cmd = [sys.executable, "-m", "srmt.sweep", json.dumps({**spec.__dict__, "work": str(work),
-                       "out": str(out), "total_steps": total_steps, "threads": threads})]  # fmt: skip
+                child = {**spec.__dict__, "work": str(work), "out": str(out), "total_steps": total_steps,
+                         "threads": threads, "parent": os.getpid()}  # fmt: skip
+                cmd = [sys.executable, "-m", "srmt.sweep", json.dumps(child)]
+                # Its own session: Ctrl-C (or a kill of the sweep's process group) would otherwise signal
+                # each run twice, once directly and once through on_signal, and the second signal ends a
+                # run before its stop checkpoint (stop_signals). stop_with_parent covers the sweep's death.
                 with open(work / f"{spec.name}.stderr", "a") as log:  # the child keeps its own handle
-                    proc = subprocess.Popen(cmd, stdout=log, stderr=log)
+                    proc = subprocess.Popen(cmd, stdout=log, stderr=log, start_new_session=True)
                 running[spec.name] = (proc, spec, time.perf_counter(), lock)
                 print(f"started  {spec.name}", file=sys.stderr, flush=True)
                 write_progress(out, specs, set(running))
@@ -578,9 +582,11 @@ def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: 
 
 def main(argv: list[str]) -> int:
     """Child-process entry: ``python -m srmt.sweep '<json spec>'``."""
-    from .runfolder import Interrupted
+    from .runfolder import Interrupted, stop_with_parent
 
     args = json.loads(argv[0])
+    if "parent" in args:
+        stop_with_parent(int(args["parent"]))
     spec = RunSpec(args["regime"], args["reward"], args["core"], int(args["seed"]))
     try:
         summary = run_one(spec, Path(args["work"]), Path(args["out"]), args["total_steps"], int(args["threads"]))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -250,3 +251,43 @@ def test_a_run_that_another_sweep_is_training_is_skipped(tmp_path):
     assert f"skipped  {name}: another sweep is training it" in result.stderr
     assert "left to the sweep that is training them" in result.stderr
     assert not (tmp_path / "out" / "summary").exists() and not (tmp_path / "work" / name).exists()
+
+
+def test_a_signal_to_the_sweeps_process_group_stops_each_run_once_with_its_checkpoint(tmp_path):
+    # Ctrl-C signals the terminal's whole process group; before the runs had their own session, each got
+    # the signal twice (directly and forwarded) and the second ended it before its stop checkpoint
+    args = ["sweep", "--regimes", "smoke", "--cores", "gru", "--rewards", "sparse", "--seeds", "1", "--jobs", "1",
+            "--out", "out", "--work", "work", "--total-steps", "100000000"]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "srmt", *args], cwd=tmp_path, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)  # fmt: skip
+    log = tmp_path / "work" / "smoke-sparse-gru-s1" / "log.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 1):
+        time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    child = (tmp_path / "work" / "smoke-sparse-gru-s1.stderr").read_text()
+    assert "stopped by SIGTERM; checkpoint" in child, child
+    assert list((tmp_path / "out" / "inflight" / "smoke-sparse-gru-s1" / "checkpoints").glob("*.pt"))
+
+
+def test_a_run_started_by_a_sweep_stops_when_the_sweep_is_killed_outright(tmp_path):
+    stopped = tmp_path / "stopped"
+    run = (f"import os, signal, sys, time\n"
+           f"signal.signal(signal.SIGTERM, lambda *_: (open({str(stopped)!r}, 'w').close(), sys.exit(0)))\n"
+           f"from srmt.runfolder import stop_with_parent\n"
+           f"stop_with_parent(int(sys.argv[1]))\n"
+           f"print('ready', flush=True)\n"
+           f"time.sleep(60)\n")  # fmt: skip
+    sweep = (f"import os, signal, subprocess, sys\n"
+             f"p = subprocess.Popen([sys.executable, '-c', {run!r}, str(os.getpid())], stdout=subprocess.PIPE,\n"
+             f"                     start_new_session=True, text=True)\n"
+             f"p.stdout.readline()\n"
+             f"os.kill(os.getpid(), signal.SIGKILL)\n")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", sweep], timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    deadline = time.time() + 60
+    while time.time() < deadline and not stopped.exists():
+        time.sleep(0.1)
+    assert stopped.exists(), "the run went on after its sweep was killed"
