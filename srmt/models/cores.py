@@ -14,6 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from . import fused
 from .blocks import TransformerBlock
 from .config import ModelConfig
 
@@ -153,28 +154,41 @@ class MemoryTransformerCore(Core):
         else:
             # An environment with no active agent left would mask every key; its outputs are unused.
             pool_blocked = (~active & active.any(2, keepdim=True))[:, :, None, :, None]  # (T, B, 1, N, 1)
-            init = self.memory_init.expand(B, N, D)
-            # unbind, not indexing: the backward of x[t] writes a zero tensor of x's full size per step
-            current, kv_steps = tokens[:, :, :, -1].unbind(0), kv.unbind(0)
-            ys = []
-            for t in range(T):
-                memory = torch.where(reset[t, :, :, None], init, memory)
-                if self.detach:
-                    memory = memory.detach()
-                memory_token = memory + self.pos[0]
-                kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv_steps[t]], 2)  # (B, N, L, 2D)
-                rows = torch.stack([memory_token, current[t]], 2)  # (B, N, 2, D)
-                pool = self.block.pool_keys_values(memory) if self.shared else None
-                out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), blocked[t].reshape(B * N, 2, L, 1), pool,
-                                 pool_blocked[t])  # fmt: skip
-                memory_out, y_t = self.ln_f(out).unbind(2)  # (B, N, D) each
-                ys.append(y_t)
-                memory = torch.where(active[t, :, :, None], self.memory_head(memory_out), memory)
-            y = torch.stack(ys)
+            current = tokens[:, :, :, -1]  # (T, B, N, D)
+            if fused.usable(self, x):
+                y, memory = fused.memory_loop(self, memory, kv, current, blocked[..., 0], pool_blocked[:, :, 0, :, 0],
+                                              reset, active)  # fmt: skip
+            else:
+                y, memory = self._loop(memory, kv, current, blocked, pool_blocked, reset, active)
         parts = [memory] if self.memory else []
         new_state = torch.cat(parts + [history[T].reshape(B, N, H * D), filled[T].float()], -1)
         untouched = ~(active.any(0) | reset.any(0))  # (B, N): the state stays exactly as it was
         return y, torch.where(untouched[..., None], state, new_state)
+
+    def _loop(self, memory, kv, current, blocked, pool_blocked, reset, active):
+        """The recurrent loop, step by step: the reference for ``fused.memory_loop`` (same arguments,
+        with the masks' trailing axes as ``unroll`` builds them). Returns y (T, B, N, D) and the memory
+        after the last step."""
+        T, B, N, D = current.shape
+        L = self.L
+        init = self.memory_init.expand(B, N, D)
+        # unbind, not indexing: the backward of x[t] writes a zero tensor of x's full size per step
+        current, kv_steps = current.unbind(0), kv.unbind(0)
+        ys = []
+        for t in range(T):
+            memory = torch.where(reset[t, :, :, None], init, memory)
+            if self.detach:
+                memory = memory.detach()
+            memory_token = memory + self.pos[0]
+            kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv_steps[t]], 2)  # (B, N, L, 2D)
+            rows = torch.stack([memory_token, current[t]], 2)  # (B, N, 2, D)
+            pool = self.block.pool_keys_values(memory) if self.shared else None
+            out = self.block(rows, kv_t.reshape(B * N, L, 2 * D), blocked[t].reshape(B * N, 2, L, 1), pool,
+                             pool_blocked[t])  # fmt: skip
+            memory_out, y_t = self.ln_f(out).unbind(2)  # (B, N, D) each
+            ys.append(y_t)
+            memory = torch.where(active[t, :, :, None], self.memory_head(memory_out), memory)
+        return torch.stack(ys), memory
 
     def _histories(self, x, history0, filled0, reset, active):
         """Each step's history window, as the step-by-step queue would hold it.

@@ -1,0 +1,68 @@
+"""The memory cores' fused C loop (srmt/models/fused.py) against the eager loop it replaces."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from srmt.models import ModelConfig, fused, make_core
+
+T, B, N, D = 7, 5, 3, 16
+
+
+def unroll(core, x, state, reset, active, use_fused: bool, monkeypatch):
+    """Outputs, final state and every gradient of a random linear function of both."""
+    with monkeypatch.context() as m:
+        if not use_fused:
+            m.setattr(fused, "usable", lambda *_: False)
+        else:
+            assert fused.usable(core, x), "the fused loop should run here"
+        core.zero_grad()
+        x, state = x.clone().requires_grad_(True), state.clone().requires_grad_(True)
+        y, s = core.unroll(x, state, reset, active)
+    g = torch.Generator().manual_seed(5)
+    ((y * torch.randn(y.shape, generator=g)).sum() + (s * torch.randn(s.shape, generator=g)).sum()).backward()
+    grads = {n: p.grad for n, p in core.named_parameters()}
+    return {"y": y.detach(), "state": s.detach(), "dx": x.grad, "dstate": state.grad, **grads}
+
+
+@pytest.mark.parametrize("name", ["srmt", "rmt"])
+@pytest.mark.parametrize("memory_grad", ["through", "detach"])
+@pytest.mark.parametrize("attn_mask", ["full", "causal"])
+@pytest.mark.parametrize("reset_memory", [True, False])
+def test_fused_loop_gives_the_eager_outputs_and_gradients(name, memory_grad, attn_mask, reset_memory, monkeypatch):
+    torch.manual_seed(0)
+    cfg = ModelConfig(core=name, memory_grad=memory_grad, attn_mask=attn_mask, reset_memory=reset_memory)
+    core = make_core(cfg)
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(T, B, N, D, generator=g)
+    state = (core.initial_state(B, N) + 0.3 * torch.randn(B, N, core.state_dim, generator=g)).detach()
+    state[..., -core.H :] = (torch.rand(B, N, core.H, generator=g) > 0.4).float()  # some history slots empty
+    reset = torch.rand(T, B, N, generator=g) < 0.2
+    active = torch.rand(T, B, N, generator=g) < 0.8
+    active[:, 0] = False  # an environment with nobody active: its pool masks every agent
+    eager = unroll(core, x, state, reset, active, False, monkeypatch)
+    ours = unroll(core, x, state, reset, active, True, monkeypatch)
+    assert eager.keys() == ours.keys()
+    for key, want in eager.items():
+        got = ours[key]
+        if want is None:  # no gradient reaches it eagerly (e.g. RMT's memory head under detach): ours is 0
+            assert got is None or got.abs().max() == 0, key
+            continue
+        scale = max(1.0, want.abs().max().item())
+        assert (got - want).abs().max().item() <= 2e-5 * scale, key
+
+
+def test_the_eager_loop_runs_where_the_fused_one_cannot(monkeypatch):
+    core = make_core(ModelConfig(core="srmt"))
+    x = torch.randn(1, 2, 2, D)
+    assert fused.usable(core, x)
+    assert not fused.usable(core, x.double())
+    assert not fused.usable(make_core(ModelConfig(core="srmt", dropout=0.1)).train(), x)  # dropout needs the mask
+    assert fused.usable(make_core(ModelConfig(core="srmt", dropout=0.1)).eval(), x)
+    assert not fused.usable(make_core(replace(ModelConfig(core="srmt"), hidden=12, heads=4)), torch.randn(1, 2, 2, 12))
+    monkeypatch.setattr(fused, "_libraries", {})
+    monkeypatch.setenv("SRMT_FUSED", "0")
+    assert not fused.usable(core, x)
