@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from . import fused
+from . import memory_loop
 from .blocks import TransformerBlock
 from .config import ModelConfig
 
@@ -155,9 +155,9 @@ class MemoryTransformerCore(Core):
             # An environment with no active agent left would mask every key; its outputs are unused.
             pool_blocked = (~active & active.any(2, keepdim=True))[:, :, None, :, None]  # (T, B, 1, N, 1)
             current = tokens[:, :, :, -1]  # (T, B, N, D)
-            if fused.usable(self, x):
-                y, memory = fused.memory_loop(self, memory, kv, current, blocked[..., 0], pool_blocked[:, :, 0, :, 0],
-                                              reset, active)  # fmt: skip
+            if memory_loop.usable(self, x):
+                masks = blocked[..., 0], pool_blocked[:, :, 0, :, 0]
+                y, memory = memory_loop.fused_loop(self, memory, kv, current, *masks, reset, active)
             else:
                 y, memory = self._loop(memory, kv, current, blocked, pool_blocked, reset, active)
         parts = [memory] if self.memory else []
@@ -166,7 +166,7 @@ class MemoryTransformerCore(Core):
         return y, torch.where(untouched[..., None], state, new_state)
 
     def _loop(self, memory, kv, current, blocked, pool_blocked, reset, active):
-        """The recurrent loop, step by step: the reference for ``fused.memory_loop`` (same arguments,
+        """The recurrent loop, step by step: the reference for ``memory_loop.fused_loop`` (same arguments,
         with the masks' trailing axes as ``unroll`` builds them). Returns y (T, B, N, D) and the memory
         after the last step."""
         T, B, N, D = current.shape

@@ -1,4 +1,4 @@
-"""The memory cores' fused C loop (srmt/models/fused.py) against the eager loop it replaces."""
+"""The memory cores' C loop (srmt/models/memory_loop.py) against the eager loop it replaces."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from dataclasses import replace
 import pytest
 import torch
 
-from srmt.models import ModelConfig, fused, make_core
+from srmt.models import ModelConfig, clib, make_core
+from srmt.models import memory_loop as fused
 
 T, B, N, D = 7, 5, 3, 16
 
@@ -63,6 +64,6 @@ def test_the_eager_loop_runs_where_the_fused_one_cannot(monkeypatch):
     assert not fused.usable(make_core(ModelConfig(core="srmt", dropout=0.1)).train(), x)  # dropout needs the mask
     assert fused.usable(make_core(ModelConfig(core="srmt", dropout=0.1)).eval(), x)
     assert not fused.usable(make_core(replace(ModelConfig(core="srmt"), hidden=12, heads=4)), torch.randn(1, 2, 2, 12))
-    monkeypatch.setattr(fused, "_libraries", {})
+    monkeypatch.setattr(clib, "_built", {})
     monkeypatch.setenv("SRMT_FUSED", "0")
     assert not fused.usable(core, x)

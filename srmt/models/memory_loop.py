@@ -1,0 +1,109 @@
+"""The memory cores' recurrent loop as one C call forward and one backward (``memory_loop.c``).
+
+The eager loop in ``cores.py`` (``MemoryTransformerCore._loop``) is the reference and runs wherever
+this cannot: on other devices, in float64, with dropout while training, at widths that are not
+multiples of 8, or where no C compiler is found (``clib``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import torch
+
+from . import clib
+
+# The C enum's order: the block's parameters, then the memory token's position and the initial memory.
+PARAMS = (
+    "block.ln_self.weight", "block.ln_self.bias", "block.self_attn.q.weight", "block.self_attn.q.bias",
+    "block.self_attn.kv.weight", "block.self_attn.kv.bias", "block.self_attn.out.weight", "block.self_attn.out.bias",
+    "block.ln_cross.weight", "block.ln_cross.bias", "block.ln_memory.weight", "block.ln_memory.bias",
+    "block.cross_attn.q.weight", "block.cross_attn.q.bias", "block.cross_attn.kv.weight", "block.cross_attn.kv.bias",
+    "block.cross_attn.out.weight", "block.cross_attn.out.bias", "block.ln_mlp.weight", "block.ln_mlp.bias",
+    "block.mlp.0.weight", "block.mlp.0.bias", "block.mlp.2.weight", "block.mlp.2.bias", "ln_f.weight", "ln_f.bias",
+    "memory_head.weight", "memory_head.bias", "pos0", "memory_init",
+)  # fmt: skip
+
+
+class _Loop(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_int) for name in ("T", "B", "N", "D", "heads", "L", "F", "shared", "detach")] + [
+        (name, ctypes.c_void_p) for name in ("memory0", "kvs", "cur", "blocked", "pool_blocked", "reset", "active", "p")
+    ]
+
+
+def library(width: int, heads: int, keys: int, mlp: int) -> ctypes.CDLL | None:
+    return clib.build("memory_loop.c", ("memory_loop_forward", "memory_loop_backward"), width=width, heads=heads,
+                      keys=keys, mlp=mlp)  # fmt: skip
+
+
+def _sizes(core) -> tuple[int, int, int, int]:
+    return core.D, core.block.self_attn.heads, core.L, core.block.mlp[0].out_features
+
+
+def usable(core: torch.nn.Module, x: torch.Tensor) -> bool:
+    """Whether ``core``'s loop can run fused on inputs like ``x``."""
+    dropout = core.training and core.block.self_attn.dropout > 0
+    width, heads, _, mlp = _sizes(core)
+    if x.device.type != "cpu" or x.dtype != torch.float32 or dropout or width % 8 or mlp % 8:
+        return False  # the C code works in rows of 8 floats
+    return library(*_sizes(core)) is not None
+
+
+def _loop(meta: tuple[int, ...], inputs: tuple[torch.Tensor, ...], params: ctypes.Array) -> _Loop:
+    """The C struct over ``inputs`` (memory0, kvs, cur, blocked, pool_blocked, reset, active); the
+    tensors and ``params`` must outlive it."""
+    loop = _Loop(*meta)
+    for (name, _), t in zip(_Loop._fields_[len(meta) :], inputs):
+        setattr(loop, name, t.data_ptr())
+    loop.p = ctypes.cast(params, ctypes.c_void_p)
+    return loop
+
+
+class _MemoryLoop(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, meta, *tensors):
+        inputs, params = tensors[:7], tensors[7:]
+        T, B, N, D, heads, L, F, _, _ = meta
+        pointers = clib.pointers(params)
+        loop = _loop(meta, inputs, pointers)
+        y, memory, memories = torch.empty(T, B, N, D), torch.empty(B, N, D), torch.empty(T, B, N, D)
+        lib = library(D, heads, L, F)
+        outs = [clib.ptr(t) for t in (y, memory, memories)]
+        clib.run(lambda _, b0, b1: lib.memory_loop_forward(ctypes.byref(loop), b0, b1, *outs), clib.split(B))
+        ctx.meta = meta
+        ctx.save_for_backward(*inputs, memories, *params)
+        return y, memory
+
+    @staticmethod
+    def backward(ctx, dy, dmemory):
+        saved = ctx.saved_tensors
+        inputs, memories, params = saved[:7], saved[7], saved[8:]
+        memory0, kvs, cur = inputs[:3]
+        T, B, N, D, heads, L, F, _, _ = ctx.meta
+        pointers = clib.pointers(params)
+        loop = _loop(ctx.meta, inputs, pointers)
+        dy = torch.zeros(T, B, N, D) if dy is None else dy.contiguous()
+        dmemory = torch.zeros(B, N, D) if dmemory is None else dmemory.contiguous()
+        dmemory0, dkvs, dcur = torch.empty_like(memory0), torch.empty_like(kvs), torch.empty_like(cur)
+        ranges = clib.split(B)
+        flat, sizes, grads = clib.per_worker_grads(params, len(ranges))
+        lib = library(D, heads, L, F)
+        outs = [clib.ptr(t) for t in (memories, dy, dmemory, dmemory0, dkvs, dcur)]
+        clib.run(lambda i, b0, b1: lib.memory_loop_backward(ctypes.byref(loop), b0, b1, *outs, grads[i]), ranges)
+        dparams = clib.summed(flat, sizes, params)
+        return (None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
+
+
+def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, active):
+    """The fused form of ``MemoryTransformerCore``'s loop. memory (B, N, D); kv_steps (T, B, N, L-1, 2D),
+    the history and current tokens' keys and values; current (T, B, N, D); blocked (T, B, N, 2, L)
+    True = may not attend; pool_blocked (T, B, N); reset, active (T, B, N). Returns y (T, B, N, D) and
+    the memory after the last step (B, N, D)."""
+    named = dict(core.named_parameters())
+    spare = torch.zeros(1)  # RMT has no cross-attention: its pointers go unread
+    params = [named.get(name, spare) for name in PARAMS[:-2]] + [core.pos[0], core.memory_init]
+    params = [p.contiguous() for p in params]
+    T, B, N, D = current.shape
+    meta = (T, B, N, *_sizes(core), int(core.shared), int(core.detach))
+    masks = [m.contiguous().to(torch.uint8) for m in (blocked, pool_blocked, reset, active)]
+    return _MemoryLoop.apply(meta, memory.contiguous(), kv_steps.contiguous(), current.contiguous(), *masks, *params)
