@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from . import conv_encoder
+
 # Windows up to this many input features per layer (channels x cells) run their convolutions as one
 # dense matrix product: on the Bottleneck's 8 x 5 x 5 windows that is 1.5x faster forward and
 # backward than the mkldnn kernels (measured, 2 threads), and on large windows far slower.
@@ -52,6 +54,7 @@ class SpatialEncoder(nn.Module):
         super().__init__()
         self.stem = nn.Conv2d(in_channels, filters, 3, padding=1)
         self.blocks = nn.Sequential(*[ResidualBlock(filters) for _ in range(blocks)])
+        self.window = window
         self.proj = nn.Linear(filters * window * window, out_dim)
         self.dense = max(in_channels, filters) * window * window <= DENSE_CONV_MAX_FEATURES
         if self.dense:
@@ -61,6 +64,8 @@ class SpatialEncoder(nn.Module):
         """(..., C, S, S) -> (..., out_dim)"""
         lead = obs.shape[:-3]
         x = obs.reshape(-1, *obs.shape[-3:]).float()
+        if conv_encoder.usable(self, x):
+            return conv_encoder.encode(self, x).reshape(*lead, self.proj.out_features)
         if self.dense:
             x = dense_conv(self.stem, x.flatten(1), self.taps)  # (M, filters*S*S)
             for block in self.blocks:

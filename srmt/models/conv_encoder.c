@@ -1,0 +1,183 @@
+/* The spatial encoder (encoder.py: 3x3 stem, residual blocks, ReLU, Linear, ReLU) on small windows,
+ * forward and backward, one sample at a time.
+ *
+ * Why C: on the Bottleneck's 5x5 windows the convolutions run as dense 200x200 matrix products
+ * (encoder.py's dense_conv), of which 64% are structural zeros, and the encoder was a third of a
+ * training update. Here each output cell adds up only its (at most) nine neighbours, eight output
+ * channels per vector instruction. encoder.py stays the reference: tests compare both.
+ *
+ * Layout: activations cell-major, (S*S cells, channels), one sample after another. The weights come
+ * rearranged by fused_encoder.py: convolutions as [tap][in channel][out channel] (and the blocks' also
+ * as [tap][out][in], for the input gradients), the projection as [cell][channel][out] plus its own
+ * (out, channel * S*S) matrix, channel-major as Tensor.flatten orders it. */
+#include <stddef.h>
+#include <string.h>
+
+#if !defined(CHANNELS) || !defined(WINDOW) || !defined(FILTERS) || !defined(OUT)
+#error "build with -DCHANNELS=<input channels> -DWINDOW=<window side> -DFILTERS=<filters> -DOUT=<output width>"
+#endif
+#if FILTERS % 8 || OUT % 8
+#error "FILTERS and OUT must be multiples of 8"
+#endif
+
+#define CELLS (WINDOW * WINDOW)
+#define ACT (CELLS * FILTERS) /* floats of one activation map */
+#define INLINE static inline __attribute__((always_inline))
+
+typedef float v8 __attribute__((vector_size(32), aligned(4)));
+#define V(ptr) (*(v8 *)(ptr))
+
+typedef struct {
+    int M, blocks;
+    const float *obs;                  /* (M, CELLS, CHANNELS) */
+    const float *stem_w, *stem_b;      /* (9, CHANNELS, FILTERS), (FILTERS) */
+    const float *block_w, *block_wt;   /* (blocks, 2, 9, FILTERS, FILTERS): [tap][in][out], [tap][out][in] */
+    const float *block_b;              /* (blocks, 2, FILTERS) */
+    const float *proj_w, *proj_wc;     /* (CELLS, FILTERS, OUT); (OUT, FILTERS * CELLS) */
+    const float *proj_b;               /* (OUT) */
+} Encoder;
+
+/* The cell that kernel tap k of cell p reads, or -1 outside the window (zero padding). */
+INLINE int neighbour(int p, int k) {
+    const int r = p / WINDOW + k / 3 - 1, c = p % WINDOW + k % 3 - 1;
+    return (r < 0 || r >= WINDOW || c < 0 || c >= WINDOW) ? -1 : r * WINDOW + c;
+}
+
+INLINE float relu(float x) { return x > 0 ? x : 0; }
+
+/* Independent partial sums per output vector: one chain of dependent multiply-adds runs at a quarter
+ * of the FMA units' rate (measured: the single-accumulator forward was 5x slower than torch's). */
+#define CHAINS 4
+
+/* out = conv(relu?(in)) + b: in (CELLS, cin), w [9][cin][FILTERS], out (CELLS, FILTERS). */
+INLINE void conv(const float *in, int cin, int relu_in, const float *w, const float *b, float *out) {
+    for (int p = 0; p < CELLS; p++) {
+        v8 acc[CHAINS][FILTERS / 8];
+        for (int j = 0; j < CHAINS; j++)
+            for (int o = 0; o < FILTERS / 8; o++) acc[j][o] = j ? (v8){0} : V(b + 8 * o);
+        for (int k = 0; k < 9; k++) {
+            const int q = neighbour(p, k);
+            if (q < 0) continue;
+            for (int c = 0; c < cin; c++) { /* cin is a constant: c % CHAINS too, once unrolled */
+                const float a = relu_in ? relu(in[q * cin + c]) : in[q * cin + c];
+                const float *wk = w + ((size_t)k * cin + c) * FILTERS;
+                for (int o = 0; o < FILTERS / 8; o++) acc[c % CHAINS][o] += a * V(wk + 8 * o);
+            }
+        }
+        for (int o = 0; o < FILTERS / 8; o++) V(out + p * FILTERS + 8 * o) = (acc[0][o] + acc[1][o]) + (acc[2][o] + acc[3][o]);
+    }
+}
+
+/* The backward of conv: dw [9][cin][FILTERS] and db accumulate; din (CELLS, cin) += the input gradient
+ * before the ReLU's mask (the caller masks), from wt [9][FILTERS][cin]; din NULL: not wanted. */
+INLINE void conv_back(const float *in, int cin, int relu_in, const float *wt, const float *dout, float *dw,
+                      float *db, float *din) {
+    for (int p = 0; p < CELLS; p++) {
+        const float *g = dout + p * FILTERS;
+        for (int o = 0; o < FILTERS / 8; o++) V(db + 8 * o) += V(g + 8 * o);
+        for (int k = 0; k < 9; k++) {
+            const int q = neighbour(p, k);
+            if (q < 0) continue;
+            for (int c = 0; c < cin; c++) {
+                const float a = relu_in ? relu(in[q * cin + c]) : in[q * cin + c];
+                float *dwk = dw + ((size_t)k * cin + c) * FILTERS;
+                for (int o = 0; o < FILTERS / 8; o++) V(dwk + 8 * o) += a * V(g + 8 * o);
+            }
+            if (din)
+                for (int c = 0; c < cin; c += 8) {
+                    v8 part[CHAINS] = {{0}};
+                    for (int o = 0; o < FILTERS; o++) part[o % CHAINS] += g[o] * V(wt + ((size_t)k * FILTERS + o) * cin + c);
+                    V(din + q * cin + c) += (part[0] + part[1]) + (part[2] + part[3]);
+                }
+        }
+    }
+}
+
+/* Per sample, what the backward reads: x0, then for each block h (conv1's output) and x (its output). */
+static size_t saved_floats(const Encoder *e) { return (size_t)ACT * (1 + 2 * (size_t)e->blocks); }
+
+static void forward_one(const Encoder *e, int m, float *y, float *keep) {
+    const float *obs = e->obs + (size_t)m * CELLS * CHANNELS;
+    float *x = keep;
+    conv(obs, CHANNELS, 0, e->stem_w, e->stem_b, x);
+    for (int b = 0; b < e->blocks; b++) {
+        const float *w = e->block_w + (size_t)b * 2 * 9 * FILTERS * FILTERS, *bias = e->block_b + (size_t)b * 2 * FILTERS;
+        float *h = x + ACT, *next = x + 2 * ACT;
+        conv(x, FILTERS, 1, w, bias, h);
+        conv(h, FILTERS, 1, w + 9 * FILTERS * FILTERS, bias + FILTERS, next);
+        for (int i = 0; i < ACT; i++) next[i] += x[i];
+        x = next;
+    }
+    v8 acc[CHAINS][OUT / 8];
+    for (int j = 0; j < CHAINS; j++)
+        for (int o = 0; o < OUT / 8; o++) acc[j][o] = j ? (v8){0} : V(e->proj_b + 8 * o);
+    for (int i = 0; i < ACT; i += CHAINS) /* ACT is a multiple of 8 */
+        for (int j = 0; j < CHAINS; j++) {
+            const float a = relu(x[i + j]);
+            const float *w = e->proj_w + (size_t)(i + j) * OUT;
+            for (int o = 0; o < OUT / 8; o++) acc[j][o] += a * V(w + 8 * o);
+        }
+    for (int o = 0; o < OUT / 8; o++) V(y + 8 * o) = (acc[0][o] + acc[1][o]) + (acc[2][o] + acc[3][o]);
+    for (int o = 0; o < OUT; o++) y[o] = relu(y[o]);
+}
+
+/* y (M, OUT) for samples [m0, m1); saved (M, saved_floats) keeps the activations for the backward, or
+ * NULL (no gradient wanted: one sample's worth of scratch on the stack is used instead). */
+int encoder_forward(const Encoder *e, int m0, int m1, float *y, float *saved) {
+    if (e->blocks > 16) return -2;
+    float scratch[ACT * 33];
+    for (int m = m0; m < m1; m++)
+        forward_one(e, m, y + (size_t)m * OUT, saved ? saved + (size_t)m * saved_floats(e) : scratch);
+    return 0;
+}
+
+/* Adds the parameters' gradients of samples [m0, m1) into the grads (same layouts as the weights:
+ * stem_w, stem_b, block_w ([tap][in][out]), block_b, proj_w ([cell][channel][out]), proj_b). */
+int encoder_backward(const Encoder *e, int m0, int m1, const float *y, const float *dy, const float *saved,
+                     float *const *grads) {
+    float *d_stem_w = grads[0], *d_stem_b = grads[1], *d_block_w = grads[2], *d_block_b = grads[3];
+    float *d_proj_w = grads[4], *d_proj_b = grads[5];
+    float dx[ACT], dh[ACT], dflat[ACT];
+    for (int m = m0; m < m1; m++) {
+        const float *keep = saved + (size_t)m * saved_floats(e);
+        const float *ym = y + (size_t)m * OUT, *dym = dy + (size_t)m * OUT;
+        const float *x = keep + 2 * (size_t)e->blocks * ACT; /* the last block's output */
+        /* projection, through both ReLUs */
+        float dz[OUT];
+        for (int o = 0; o < OUT; o++) dz[o] = ym[o] > 0 ? dym[o] : 0;
+        for (int o = 0; o < OUT / 8; o++) V(d_proj_b + 8 * o) += V(dz + 8 * o);
+        memset(dflat, 0, sizeof(dflat));
+        for (int o = 0; o < OUT; o++) {
+            if (dz[o] == 0) continue;
+            const float *w = e->proj_wc + (size_t)o * ACT;
+            for (int j = 0; j + 8 <= ACT; j += 8) V(dflat + j) += dz[o] * V(w + j);
+            for (int j = ACT - ACT % 8; j < ACT; j++) dflat[j] += dz[o] * w[j];
+        }
+        for (int p = 0; p < CELLS; p++)
+            for (int c = 0; c < FILTERS; c++) {
+                const int i = p * FILTERS + c;
+                const float a = relu(x[i]);
+                dx[i] = a > 0 ? dflat[c * CELLS + p] : 0;
+                if (a > 0) {
+                    float *dw = d_proj_w + (size_t)i * OUT;
+                    for (int o = 0; o < OUT / 8; o++) V(dw + 8 * o) += a * V(dz + 8 * o);
+                }
+            }
+        /* residual blocks, last first: dx is the gradient at the block's output */
+        for (int b = e->blocks - 1; b >= 0; b--) {
+            const float *xin = keep + 2 * (size_t)b * ACT, *h = xin + ACT;
+            const size_t wo = (size_t)b * 2 * 9 * FILTERS * FILTERS;
+            const float *wt = e->block_wt + wo;
+            float *dw = d_block_w + wo, *db = d_block_b + (size_t)b * 2 * FILTERS;
+            memset(dh, 0, sizeof(dh));
+            conv_back(h, FILTERS, 1, wt + 9 * FILTERS * FILTERS, dx, dw + 9 * FILTERS * FILTERS, db + FILTERS, dh);
+            for (int i = 0; i < ACT; i++) dh[i] = h[i] > 0 ? dh[i] : 0;
+            float dxin[ACT];
+            memset(dxin, 0, sizeof(dxin));
+            conv_back(xin, FILTERS, 1, wt, dh, dw, db, dxin);
+            for (int i = 0; i < ACT; i++) dx[i] += xin[i] > 0 ? dxin[i] : 0; /* plus the skip connection */
+        }
+        conv_back(e->obs + (size_t)m * CELLS * CHANNELS, CHANNELS, 0, NULL, dx, d_stem_w, d_stem_b, NULL);
+    }
+    return 0;
+}
