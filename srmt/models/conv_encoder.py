@@ -83,7 +83,7 @@ def encode(encoder, x: torch.Tensor) -> torch.Tensor:
     convs = [conv for block in encoder.blocks for conv in (block.conv1, block.conv2)]
     if convs:
         block_w = torch.stack([_taps_in_out(c) for c in convs]).reshape(len(encoder.blocks), 2, 9, F, F)
-        block_wt = block_w.detach().transpose(-1, -2)  # [tap][out][in], for the input gradients
+        block_wt = block_w.detach().flip(2).transpose(-1, -2)  # [8 - tap][out][in]: the input gradients
         block_b = torch.stack([c.bias for c in convs]).reshape(len(encoder.blocks), 2, F)
     else:
         block_w = block_wt = block_b = torch.zeros(1)
