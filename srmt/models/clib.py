@@ -16,12 +16,12 @@ import shutil
 import subprocess
 import tempfile
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
 
 FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", "-shared", "-fPIC", "-std=c99"]
+OPENMP = "-fopenmp"  # parts.h: the parts run on torch's OpenMP threads; without it, one after another
 
 _built: dict[tuple[str, tuple[tuple[str, int], ...]], ctypes.CDLL | None] = {}
 
@@ -49,16 +49,21 @@ def build(source: str, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | 
         warnings.warn(f"srmt: no C compiler found; {path.stem} runs its eager (slower) PyTorch code", stacklevel=3)
         return None
     flags = [*FLAGS, *(f"-D{name.upper()}={value}" for name, value in sorted(sizes.items()))]
+    headers = b"".join(h.read_bytes() for h in sorted(path.parent.glob("*.h")))
     # -march=native code runs only where it was built: the machine is part of the key
-    digest = hashlib.sha256(path.read_bytes() + " ".join(flags).encode() + platform.node().encode()).hexdigest()
-    target = _cache_dir() / f"{path.stem}-{digest[:16]}.so"
+    digest = hashlib.sha256(path.read_bytes() + headers + " ".join(flags).encode() + platform.node().encode())
+    target = _cache_dir() / f"{path.stem}-{digest.hexdigest()[:16]}.so"
     if not target.exists():
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=target.parent) as tmp:  # atomic: parallel runs may build at once
                 built = Path(tmp) / target.name
-                subprocess.run([compiler, *flags, "-o", str(built), str(path), "-lm"], check=True,
-                               capture_output=True, text=True, timeout=120)  # fmt: skip
+                for extra in ([OPENMP], []):  # e.g. Apple's clang has no OpenMP: the parts then run in turn
+                    done = subprocess.run([compiler, *flags, *extra, "-o", str(built), str(path), "-lm"],
+                                          capture_output=True, text=True, timeout=120)  # fmt: skip
+                    if done.returncode == 0:
+                        break
+                done.check_returncode()
                 os.replace(built, target)
         except (OSError, subprocess.SubprocessError) as e:
             detail = (getattr(e, "stderr", "") or str(e)).strip()[:200]
@@ -79,20 +84,15 @@ def split(count: int) -> list[tuple[int, int]]:
     return [(edges[i], edges[i + 1]) for i in range(n)]
 
 
-_pool: ThreadPoolExecutor | None = None
-
-
-def run(fn, parts: list[tuple[int, int]]) -> None:
-    """fn(i, start, stop) for each part i, in parallel: ctypes releases the GIL during a call."""
-    global _pool
-    if len(parts) == 1:
-        codes = [fn(0, *parts[0])]
-    else:
-        if _pool is None or _pool._max_workers < len(parts):
-            _pool = ThreadPoolExecutor(max_workers=len(parts), thread_name_prefix="srmt-clib")
-        codes = list(_pool.map(lambda i: fn(i, *parts[i]), range(len(parts))))
-    if any(codes):  # -1: no scratch memory; -2: sizes other than the library's (a bug in the caller)
-        raise RuntimeError(f"srmt: a C kernel failed (code {max(codes, key=abs)})")
+def run(entry, ctx: ctypes.Structure, parts: list[tuple[int, int]], args: list) -> None:
+    """``entry(ctx, parts, bounds, args)``: a kernel's ``*_parts`` entry (parts.h) over ``parts``, which
+    it runs on torch's OpenMP threads; ``args`` are pointers (ctypes values, arrays or None)."""
+    bounds = (ctypes.c_int * (len(parts) + 1))(*[start for start, _ in parts], parts[-1][1])
+    values = (ctypes.c_void_p * len(args))(*[ctypes.cast(a, ctypes.c_void_p) if isinstance(a, ctypes.Array)
+                                             else a for a in args])  # fmt: skip
+    code = entry(ctypes.byref(ctx), len(parts), bounds, values)
+    if code:  # -1: no scratch memory; -2: sizes other than the library's (a bug in the caller)
+        raise RuntimeError(f"srmt: a C kernel failed (code {code})")
 
 
 def pointers(tensors) -> ctypes.Array:
@@ -100,8 +100,8 @@ def pointers(tensors) -> ctypes.Array:
     return (ctypes.c_void_p * len(tensors))(*[t.data_ptr() for t in tensors])
 
 
-def ptr(t: torch.Tensor) -> ctypes.c_void_p:
-    return ctypes.c_void_p(t.data_ptr())
+def ptr(t: torch.Tensor | None) -> ctypes.c_void_p | None:
+    return None if t is None else ctypes.c_void_p(t.data_ptr())
 
 
 def per_worker_grads(params, parts: int) -> tuple[torch.Tensor, list[int], list[ctypes.Array]]:

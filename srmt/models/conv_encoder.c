@@ -15,6 +15,8 @@
 #include <stddef.h>
 #include <string.h>
 
+#include "parts.h"
+
 #if !defined(CHANNELS) || !defined(WINDOW) || !defined(FILTERS) || !defined(OUT)
 #error "build with -DCHANNELS=<input channels> -DWINDOW=<window side> -DFILTERS=<filters> -DOUT=<output width>"
 #endif
@@ -135,7 +137,7 @@ static void forward_one(const Encoder *e, int m, float *y, float *keep) {
 
 /* y (M, OUT) for samples [m0, m1); saved (M, saved_floats) keeps the activations for the backward, or
  * NULL (no gradient wanted: one sample's worth of scratch on the stack is used instead). */
-int encoder_forward(const Encoder *e, int m0, int m1, float *y, float *saved) {
+static int encoder_forward(const Encoder *e, int m0, int m1, float *y, float *saved) {
     if (e->blocks > 16) return -2;
     float scratch[ACT * 33];
     for (int m = m0; m < m1; m++)
@@ -145,7 +147,7 @@ int encoder_forward(const Encoder *e, int m0, int m1, float *y, float *saved) {
 
 /* Adds the parameters' gradients of samples [m0, m1) into the grads (same layouts as the weights:
  * stem_w, stem_b, block_w ([tap][in][out]), block_b, proj_w ([cell][channel][out]), proj_b). */
-int encoder_backward(const Encoder *e, int m0, int m1, const float *y, const float *dy, const float *saved,
+static int encoder_backward(const Encoder *e, int m0, int m1, const float *y, const float *dy, const float *saved,
                      float *const *grads) {
     float *d_stem_w = grads[0], *d_stem_b = grads[1], *d_block_w = grads[2], *d_block_b = grads[3];
     float *d_proj_w = grads[4], *d_proj_b = grads[5];
@@ -200,4 +202,20 @@ int encoder_backward(const Encoder *e, int m0, int m1, const float *y, const flo
         conv_weight_grad(padded, CHANNELS, dx, d_stem_w, d_stem_b);
     }
     return 0;
+}
+
+/* The entry points: parts of the samples on OpenMP threads (parts.h). Forward args: y, saved (or
+ * NULL); backward args: y, dy, saved, then one gradient pointer array per part. */
+static int forward_part(const void *e, int m0, int m1, void *const *a, int part) {
+    (void)part;
+    return encoder_forward(e, m0, m1, a[0], a[1]);
+}
+static int backward_part(const void *e, int m0, int m1, void *const *a, int part) {
+    return encoder_backward(e, m0, m1, a[0], a[1], a[2], a[3 + part]);
+}
+int encoder_forward_parts(const Encoder *e, int parts, const int *bounds, void *const *args) {
+    return run_parts(forward_part, e, parts, bounds, args);
+}
+int encoder_backward_parts(const Encoder *e, int parts, const int *bounds, void *const *args) {
+    return run_parts(backward_part, e, parts, bounds, args);
 }

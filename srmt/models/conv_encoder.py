@@ -11,6 +11,7 @@ import torch
 
 from . import clib
 
+ENTRIES = ("encoder_forward_parts", "encoder_backward_parts")
 MAX_BLOCKS = 16  # conv_encoder.c's stack scratch for a forward without gradients
 
 
@@ -27,7 +28,7 @@ def _sizes(encoder) -> dict[str, int]:
 
 
 def library(encoder) -> ctypes.CDLL | None:
-    return clib.build("conv_encoder.c", ("encoder_forward", "encoder_backward"), **_sizes(encoder))
+    return clib.build("conv_encoder.c", ENTRIES, **_sizes(encoder))
 
 
 def usable(encoder, x: torch.Tensor) -> bool:
@@ -51,9 +52,8 @@ class _Encode(torch.autograd.Function):
         cells, filters = sizes["window"] ** 2, sizes["filters"]
         y = torch.empty(M, sizes["out"])
         saved = torch.empty(M, cells * filters * (1 + 2 * blocks)) if keep else None
-        lib = clib.build("conv_encoder.c", ("encoder_forward", "encoder_backward"), **sizes)
-        outs = (clib.ptr(y), clib.ptr(saved) if keep else None)
-        clib.run(lambda _, m0, m1: lib.encoder_forward(ctypes.byref(enc), m0, m1, *outs), clib.split(M))
+        lib = clib.build("conv_encoder.c", ENTRIES, **sizes)
+        clib.run(lib.encoder_forward_parts, enc, clib.split(M), [clib.ptr(y), clib.ptr(saved)])
         if keep:
             ctx.sizes, ctx.blocks = sizes, blocks
             ctx.save_for_backward(obs, y, saved, *weights)
@@ -68,9 +68,9 @@ class _Encode(torch.autograd.Function):
         trained = (stem_w, stem_b, block_w, block_b, proj_w, proj_b)  # the other two are copies' layouts
         parts = clib.split(M)
         flat, sizes, grads = clib.per_worker_grads(trained, len(parts))
-        lib = clib.build("conv_encoder.c", ("encoder_forward", "encoder_backward"), **ctx.sizes)
+        lib = clib.build("conv_encoder.c", ENTRIES, **ctx.sizes)
         ins = [clib.ptr(t) for t in (y, dy.contiguous(), saved)]
-        clib.run(lambda i, m0, m1: lib.encoder_backward(ctypes.byref(enc), m0, m1, *ins, grads[i]), parts)
+        clib.run(lib.encoder_backward_parts, enc, parts, ins + grads)
         d_stem_w, d_stem_b, d_block_w, d_block_b, d_proj_w, d_proj_b = clib.summed(flat, sizes, trained)
         return None, None, None, d_stem_w, d_stem_b, d_block_w, None, d_block_b, d_proj_w, None, d_proj_b
 

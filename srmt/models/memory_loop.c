@@ -24,6 +24,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "parts.h"
+
 enum {
     LN_SELF_W, LN_SELF_B, SA_Q_W, SA_Q_B, SA_KV_W, SA_KV_B, SA_OUT_W, SA_OUT_B,
     LN_CROSS_W, LN_CROSS_B, LN_MEM_W, LN_MEM_B, CA_Q_W, CA_Q_B, CA_KV_W, CA_KV_B, CA_OUT_W, CA_OUT_B,
@@ -357,7 +359,7 @@ static void take_memory(const Loop *c, Scratch *s, int t, int b) {
 
 /* Forward over environments [b0, b1): y (T, B, N, D), memory (B, N, D) after the last step, and
  * memories (T, B, N, D), each step's memory after its reset (the backward recomputes from them). */
-int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *memory, float *memories) {
+static int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *memory, float *memories) {
     if (c->D != WIDTH || c->heads != HEADS || c->L != KEYS || c->F != MLP) return -2;
     Scratch s;
     if (scratch_init(&s, c)) { scratch_free(&s); return -1; }
@@ -388,7 +390,7 @@ int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *memory, 
 /* Backward over environments [b0, b1). dy (T, B, N, D), dmemory (B, N, D): the gradients of the
  * outputs. Writes dmemory0 (B, N, D), dkvs (T, B, N, L-1, 2D), dcur (T, B, N, D) for these
  * environments and adds the parameters' gradients into grads[i] (same shapes as the parameters). */
-int memory_loop_backward(const Loop *c, int b0, int b1, const float *memories, const float *dy,
+static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memories, const float *dy,
                          const float *dmemory, float *dmemory0, float *dkvs, float *dcur, float *const *grads) {
     if (c->D != WIDTH || c->heads != HEADS || c->L != KEYS || c->F != MLP) return -2;
     Scratch s;
@@ -488,4 +490,21 @@ int memory_loop_backward(const Loop *c, int b0, int b1, const float *memories, c
     }
     scratch_free(&s);
     return 0;
+}
+
+/* The entry points: parts of the environments on OpenMP threads (parts.h). Forward args: y, memory,
+ * memories; backward args: memories, dy, dmemory, dmemory0, dkvs, dcur, then one gradient pointer
+ * array per part. */
+static int forward_part(const void *c, int b0, int b1, void *const *a, int part) {
+    (void)part;
+    return memory_loop_forward(c, b0, b1, a[0], a[1], a[2]);
+}
+static int backward_part(const void *c, int b0, int b1, void *const *a, int part) {
+    return memory_loop_backward(c, b0, b1, a[0], a[1], a[2], a[3], a[4], a[5], a[6 + part]);
+}
+int memory_loop_forward_parts(const Loop *c, int parts, const int *bounds, void *const *args) {
+    return run_parts(forward_part, c, parts, bounds, args);
+}
+int memory_loop_backward_parts(const Loop *c, int parts, const int *bounds, void *const *args) {
+    return run_parts(backward_part, c, parts, bounds, args);
 }

@@ -32,8 +32,8 @@ class _Loop(ctypes.Structure):
 
 
 def library(width: int, heads: int, keys: int, mlp: int) -> ctypes.CDLL | None:
-    return clib.build("memory_loop.c", ("memory_loop_forward", "memory_loop_backward"), width=width, heads=heads,
-                      keys=keys, mlp=mlp)  # fmt: skip
+    entries = ("memory_loop_forward_parts", "memory_loop_backward_parts")
+    return clib.build("memory_loop.c", entries, width=width, heads=heads, keys=keys, mlp=mlp)
 
 
 def _sizes(core) -> tuple[int, int, int, int]:
@@ -68,8 +68,7 @@ class _MemoryLoop(torch.autograd.Function):
         loop = _loop(meta, inputs, pointers)
         y, memory, memories = torch.empty(T, B, N, D), torch.empty(B, N, D), torch.empty(T, B, N, D)
         lib = library(D, heads, L, F)
-        outs = [clib.ptr(t) for t in (y, memory, memories)]
-        clib.run(lambda _, b0, b1: lib.memory_loop_forward(ctypes.byref(loop), b0, b1, *outs), clib.split(B))
+        clib.run(lib.memory_loop_forward_parts, loop, clib.split(B), [clib.ptr(t) for t in (y, memory, memories)])
         ctx.meta = meta
         ctx.save_for_backward(*inputs, memories, *params)
         return y, memory
@@ -89,7 +88,7 @@ class _MemoryLoop(torch.autograd.Function):
         flat, sizes, grads = clib.per_worker_grads(params, len(ranges))
         lib = library(D, heads, L, F)
         outs = [clib.ptr(t) for t in (memories, dy, dmemory, dmemory0, dkvs, dcur)]
-        clib.run(lambda i, b0, b1: lib.memory_loop_backward(ctypes.byref(loop), b0, b1, *outs, grads[i]), ranges)
+        clib.run(lib.memory_loop_backward_parts, loop, ranges, outs + grads)
         dparams = clib.summed(flat, sizes, params)
         return (None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
 
