@@ -8,6 +8,7 @@ multiples of 8, or where no C compiler is found (``clib``).
 from __future__ import annotations
 
 import ctypes
+import operator
 
 import torch
 
@@ -23,6 +24,19 @@ PARAMS = (
     "block.mlp.0.weight", "block.mlp.0.bias", "block.mlp.2.weight", "block.mlp.2.bias", "ln_f.weight", "ln_f.bias",
     "memory_head.weight", "memory_head.bias", "pos0", "memory_init",
 )  # fmt: skip
+
+
+# Attribute getters, not named_parameters(): that walks the module tree, 5% of a training update.
+_CROSS = ("block.ln_cross.", "block.ln_memory.", "block.cross_attn.")
+_OWN = {shared: [n for n in PARAMS[:-2] if shared or not n.startswith(_CROSS)] for shared in (True, False)}
+_GET = {shared: operator.attrgetter(*names) for shared, names in _OWN.items()}
+
+
+def _parameters(core) -> list[torch.Tensor]:
+    """The core's tensors in PARAMS order; RMT has no cross-attention, and its pointers go unread."""
+    got = dict(zip(_OWN[core.shared], _GET[core.shared](core)))
+    spare = torch.zeros(1)
+    return [got.get(name, spare) for name in PARAMS[:-2]] + [core.pos[0], core.memory_init]
 
 
 class _Loop(ctypes.Structure):
@@ -98,10 +112,7 @@ def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, ac
     the history and current tokens' keys and values; current (T, B, N, D); blocked (T, B, N, 2, L)
     True = may not attend; pool_blocked (T, B, N); reset, active (T, B, N). Returns y (T, B, N, D) and
     the memory after the last step (B, N, D)."""
-    named = dict(core.named_parameters())
-    spare = torch.zeros(1)  # RMT has no cross-attention: its pointers go unread
-    params = [named.get(name, spare) for name in PARAMS[:-2]] + [core.pos[0], core.memory_init]
-    params = [p.contiguous() for p in params]
+    params = [p.contiguous() for p in _parameters(core)]
     T, B, N, D = current.shape
     meta = (T, B, N, *_sizes(core), int(core.shared), int(core.detach))
     masks = [m.contiguous().to(torch.uint8) for m in (blocked, pool_blocked, reset, active)]
