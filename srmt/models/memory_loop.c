@@ -44,15 +44,16 @@ typedef struct {
     const float *const *p;  /* NPARAMS parameters */
 } Loop;
 
-/* Per-agent and per-row intermediates of one step, kept for the backward. */
+/* Per-agent and per-row intermediates of one step, kept for the backward: views of one block of
+ * floats per (step, environment) (bind), so the forward can leave them where the backward reads them. */
 typedef struct {
     float *m, *mt, *x0h, *x0o, *kvm, *lmh, *lmo, *pk, *keys;
-    float x0r, lmr;
+    float *x0r, *lmr; /* the LayerNorms' 1/std */
 } Agent;
 
 typedef struct {
     float *r, *ah, *ao, *qv, *ps, *att, *u, *ch, *co, *qc, *pc, *attc, *v, *lh, *lo, *h1, *g, *w, *fh, *f;
-    float ar, cr, lr, fr;
+    float *ar, *cr, *lr, *fr;
 } Row;
 
 typedef struct {
@@ -60,6 +61,7 @@ typedef struct {
     Row *rows;     /* N * 2 */
     float *mem;    /* N * D, the running memory */
     float *wt[NPARAMS]; /* the weight matrices transposed (in, out), for the forward's products */
+    float *step;   /* one step's intermediates, where none are kept for a backward */
     float *buf;
 } Scratch;
 
@@ -72,9 +74,34 @@ static void weight_shape(const Loop *c, int i, int *out, int *in) {
 static const int WEIGHTS[] = {SA_Q_W, SA_KV_W, SA_OUT_W, CA_Q_W, CA_KV_W, CA_OUT_W, MLP1_W, MLP2_W, MH_W};
 enum { NWEIGHTS = sizeof(WEIGHTS) / sizeof(WEIGHTS[0]) };
 
-static size_t agent_floats(const Loop *c) { return (size_t)WIDTH * 6 + 4 * (size_t)WIDTH + (size_t)KEYS * 2 * WIDTH; }
+static size_t agent_floats(void) { return (size_t)WIDTH * 6 + 4 * (size_t)WIDTH + (size_t)KEYS * 2 * WIDTH + 2; }
 static size_t row_floats(const Loop *c) {
-    return (size_t)WIDTH * 16 + (size_t)HEADS * KEYS + (size_t)HEADS * c->N + 2 * (size_t)MLP;
+    return (size_t)WIDTH * 16 + (size_t)HEADS * KEYS + (size_t)HEADS * c->N + 2 * (size_t)MLP + 4;
+}
+
+/* Floats of one (step, environment)'s intermediates: the backward's saved block per environment and step. */
+size_t memory_loop_step_floats(const Loop *c) { return (size_t)c->N * (agent_floats() + 2 * row_floats(c)); }
+
+/* Points the agents and rows of s at the intermediates in base (memory_loop_step_floats of them). */
+static void bind(Scratch *s, const Loop *c, float *q) {
+    const size_t n = (size_t)c->N, D = (size_t)WIDTH;
+#define TAKE(ptr, count) do { (ptr) = q; q += (count); } while (0)
+    for (size_t i = 0; i < n; i++) { /* agent_floats */
+        Agent *a = &s->agents[i];
+        TAKE(a->m, D); TAKE(a->mt, D); TAKE(a->x0h, D); TAKE(a->x0o, D); TAKE(a->lmh, D); TAKE(a->lmo, D);
+        TAKE(a->kvm, 2 * D); TAKE(a->pk, 2 * D); TAKE(a->keys, (size_t)KEYS * 2 * D);
+        TAKE(a->x0r, 1); TAKE(a->lmr, 1);
+    }
+    for (size_t i = 0; i < 2 * n; i++) { /* row_floats */
+        Row *r = &s->rows[i];
+        TAKE(r->r, D); TAKE(r->ah, D); TAKE(r->ao, D); TAKE(r->qv, D); TAKE(r->att, D); TAKE(r->u, D);
+        TAKE(r->ch, D); TAKE(r->co, D); TAKE(r->qc, D); TAKE(r->attc, D); TAKE(r->v, D); TAKE(r->lh, D);
+        TAKE(r->lo, D); TAKE(r->w, D); TAKE(r->fh, D); TAKE(r->f, D);
+        TAKE(r->ps, (size_t)HEADS * KEYS); TAKE(r->pc, (size_t)HEADS * c->N);
+        TAKE(r->h1, (size_t)MLP); TAKE(r->g, (size_t)MLP);
+        TAKE(r->ar, 1); TAKE(r->cr, 1); TAKE(r->lr, 1); TAKE(r->fr, 1);
+    }
+#undef TAKE
 }
 
 static int scratch_init(Scratch *s, const Loop *c) {
@@ -85,35 +112,22 @@ static int scratch_init(Scratch *s, const Loop *c) {
         weight_shape(c, WEIGHTS[k], &out, &in);
         weights += (size_t)out * in;
     }
-    s->buf = malloc((n * agent_floats(c) + 2 * n * row_floats(c) + n * D + weights) * sizeof(float));
+    s->buf = malloc((memory_loop_step_floats(c) + n * D + weights) * sizeof(float));
     s->agents = malloc(n * sizeof(Agent));
     s->rows = malloc(2 * n * sizeof(Row));
     if (!s->buf || !s->agents || !s->rows) return -1;
-    float *q = s->buf;
-#define TAKE(ptr, count) do { (ptr) = q; q += (count); } while (0)
-    for (size_t i = 0; i < n; i++) { /* agent_floats */
-        Agent *a = &s->agents[i];
-        TAKE(a->m, D); TAKE(a->mt, D); TAKE(a->x0h, D); TAKE(a->x0o, D); TAKE(a->lmh, D); TAKE(a->lmo, D);
-        TAKE(a->kvm, 2 * D); TAKE(a->pk, 2 * D); TAKE(a->keys, (size_t)KEYS * 2 * D);
-    }
-    for (size_t i = 0; i < 2 * n; i++) { /* row_floats */
-        Row *r = &s->rows[i];
-        TAKE(r->r, D); TAKE(r->ah, D); TAKE(r->ao, D); TAKE(r->qv, D); TAKE(r->att, D); TAKE(r->u, D);
-        TAKE(r->ch, D); TAKE(r->co, D); TAKE(r->qc, D); TAKE(r->attc, D); TAKE(r->v, D); TAKE(r->lh, D);
-        TAKE(r->lo, D); TAKE(r->w, D); TAKE(r->fh, D); TAKE(r->f, D);
-        TAKE(r->ps, (size_t)HEADS * KEYS); TAKE(r->pc, (size_t)HEADS * c->N);
-        TAKE(r->h1, (size_t)MLP); TAKE(r->g, (size_t)MLP);
-    }
-    TAKE(s->mem, n * D);
+    s->step = s->buf;
+    s->mem = s->buf + memory_loop_step_floats(c);
+    float *q = s->mem + n * D;
     for (int k = 0; k < NWEIGHTS; k++) {
         int out, in, i = WEIGHTS[k];
         weight_shape(c, i, &out, &in);
         if (!c->shared && (i == CA_Q_W || i == CA_KV_W || i == CA_OUT_W)) { s->wt[i] = NULL; continue; }
-        TAKE(s->wt[i], (size_t)out * in);
+        s->wt[i] = q;
+        q += (size_t)out * in;
         for (int o = 0; o < out; o++)
             for (int j = 0; j < in; j++) s->wt[i][(size_t)j * out + o] = c->p[i][(size_t)o * in + j];
     }
-#undef TAKE
     return 0;
 }
 
@@ -307,12 +321,12 @@ static void step_forward(const Loop *c, Scratch *s, int t, int b) {
     for (int n = 0; n < N; n++) {
         Agent *a = &s->agents[n];
         for (int i = 0; i < D; i++) a->mt[i] = a->m[i] + p[POS0][i];
-        layernorm(a->mt, p[LN_SELF_W], p[LN_SELF_B], a->x0h, &a->x0r, a->x0o, D);
+        layernorm(a->mt, p[LN_SELF_W], p[LN_SELF_B], a->x0h, a->x0r, a->x0o, D);
         linear(s->wt[SA_KV_W], p[SA_KV_B], a->x0o, a->kvm, 2 * D, D);
         memcpy(a->keys, a->kvm, sizeof(float) * 2 * D);
         memcpy(a->keys + 2 * D, c->kvs + (tbn + n) * (size_t)(L - 1) * 2 * D, sizeof(float) * (size_t)(L - 1) * 2 * D);
         if (c->shared) {
-            layernorm(a->m, p[LN_MEM_W], p[LN_MEM_B], a->lmh, &a->lmr, a->lmo, D);
+            layernorm(a->m, p[LN_MEM_W], p[LN_MEM_B], a->lmh, a->lmr, a->lmo, D);
             linear(s->wt[CA_KV_W], p[CA_KV_B], a->lmo, a->pk, 2 * D, D);
         }
     }
@@ -325,13 +339,13 @@ static void step_forward(const Loop *c, Scratch *s, int t, int b) {
         for (int q = 0; q < 2; q++) {
             Row *r = &s->rows[2 * n + q];
             memcpy(r->r, q == 0 ? a->mt : c->cur + (tbn + n) * D, sizeof(float) * D);
-            layernorm(r->r, p[LN_SELF_W], p[LN_SELF_B], r->ah, &r->ar, r->ao, D);
+            layernorm(r->r, p[LN_SELF_W], p[LN_SELF_B], r->ah, r->ar, r->ao, D);
             linear(s->wt[SA_Q_W], p[SA_Q_B], r->ao, r->qv, D, D);
             attend(r->qv, a->keys, L, c->blocked + ((tbn + n) * 2 + q) * L, H, D, r->ps, r->att);
             linear(s->wt[SA_OUT_W], p[SA_OUT_B], r->att, r->u, D, D);
             for (int i = 0; i < D; i++) r->u[i] += r->r[i];
             if (c->shared) {
-                layernorm(r->u, p[LN_CROSS_W], p[LN_CROSS_B], r->ch, &r->cr, r->co, D);
+                layernorm(r->u, p[LN_CROSS_W], p[LN_CROSS_B], r->ch, r->cr, r->co, D);
                 linear(s->wt[CA_Q_W], p[CA_Q_B], r->co, r->qc, D, D);
                 attend(r->qc, pool, N, c->pool_blocked + tbn, H, D, r->pc, r->attc);
                 linear(s->wt[CA_OUT_W], p[CA_OUT_B], r->attc, r->v, D, D);
@@ -339,12 +353,12 @@ static void step_forward(const Loop *c, Scratch *s, int t, int b) {
             } else {
                 memcpy(r->v, r->u, sizeof(float) * D);
             }
-            layernorm(r->v, p[LN_MLP_W], p[LN_MLP_B], r->lh, &r->lr, r->lo, D);
+            layernorm(r->v, p[LN_MLP_W], p[LN_MLP_B], r->lh, r->lr, r->lo, D);
             linear(s->wt[MLP1_W], p[MLP1_B], r->lo, r->h1, F, D);
             gelu(r->h1, r->g, F);
             linear(s->wt[MLP2_W], p[MLP2_B], r->g, r->w, D, F);
             for (int i = 0; i < D; i++) r->w[i] += r->v[i];
-            layernorm(r->w, p[LN_F_W], p[LN_F_B], r->fh, &r->fr, r->f, D);
+            layernorm(r->w, p[LN_F_W], p[LN_F_B], r->fh, r->fr, r->f, D);
         }
     }
 }
@@ -357,22 +371,24 @@ static void take_memory(const Loop *c, Scratch *s, int t, int b) {
         memcpy(s->agents[n].m, c->reset[tbn + n] ? c->p[INIT] : s->mem + (size_t)n * WIDTH, sizeof(float) * WIDTH);
 }
 
-/* Forward over environments [b0, b1): y (T, B, N, D), memory (B, N, D) after the last step, and
- * memories (T, B, N, D), each step's memory after its reset (the backward recomputes from them). */
-static int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *memory, float *memories) {
+/* Forward over environments [b0, b1): y (T, B, N, D) and the memory (B, N, D) after the last step;
+ * saved ((T, B) blocks of memory_loop_step_floats) keeps every step's intermediates for the backward,
+ * or is NULL (no gradient wanted). */
+static int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *memory, float *saved) {
     if (c->D != WIDTH || c->heads != HEADS || c->L != KEYS || c->F != MLP) return -2;
     Scratch s;
     if (scratch_init(&s, c)) { scratch_free(&s); return -1; }
     const int N = c->N, D = WIDTH;
+    const size_t block = memory_loop_step_floats(c);
     for (int b = b0; b < b1; b++) {
         memcpy(s.mem, c->memory0 + (size_t)b * N * D, sizeof(float) * N * D);
         for (int t = 0; t < c->T; t++) {
             const size_t tbn = ((size_t)t * c->B + b) * N;
+            bind(&s, c, saved ? saved + ((size_t)t * c->B + b) * block : s.step);
             take_memory(c, &s, t, b);
             step_forward(c, &s, t, b);
             for (int n = 0; n < N; n++) {
                 Agent *a = &s.agents[n];
-                memcpy(memories + (tbn + n) * D, a->m, sizeof(float) * D);
                 memcpy(y + (tbn + n) * D, s.rows[2 * n + 1].f, sizeof(float) * D);
                 float *next = s.mem + (size_t)n * D;
                 if (c->active[tbn + n])
@@ -390,7 +406,7 @@ static int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *m
 /* Backward over environments [b0, b1). dy (T, B, N, D), dmemory (B, N, D): the gradients of the
  * outputs. Writes dmemory0 (B, N, D), dkvs (T, B, N, L-1, 2D), dcur (T, B, N, D) for these
  * environments and adds the parameters' gradients into grads[i] (same shapes as the parameters). */
-static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memories, const float *dy,
+static int memory_loop_backward(const Loop *c, int b0, int b1, float *saved, const float *dy,
                          const float *dmemory, float *dmemory0, float *dkvs, float *dcur, float *const *grads) {
     if (c->D != WIDTH || c->heads != HEADS || c->L != KEYS || c->F != MLP) return -2;
     Scratch s;
@@ -404,8 +420,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
         memcpy(dm, dmemory + (size_t)b * N * D, sizeof(float) * N * D);
         for (int t = c->T - 1; t >= 0; t--) {
             const size_t tbn = ((size_t)t * c->B + b) * N;
-            for (int n = 0; n < N; n++) memcpy(s.agents[n].m, memories + (tbn + n) * D, sizeof(float) * D);
-            step_forward(c, &s, t, b);
+            bind(&s, c, saved + ((size_t)t * c->B + b) * memory_loop_step_floats(c));
             if (c->shared)
                 for (int n = 0; n < N; n++) memcpy(pool + (size_t)n * 2 * D, s.agents[n].pk, sizeof(float) * 2 * D);
             memset(dpool, 0, sizeof(dpool));
@@ -428,7 +443,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
                     }
                     /* final LayerNorm, MLP, residual */
                     memset(dw, 0, sizeof(dw));
-                    layernorm_back(df, r->fh, r->fr, p[LN_F_W], g[LN_F_W], g[LN_F_B], dw, D);
+                    layernorm_back(df, r->fh, *r->fr, p[LN_F_W], g[LN_F_W], g[LN_F_B], dw, D);
                     float dg[F];
                     memset(dg, 0, sizeof(dg));
                     linear_back(p[MLP2_W], r->g, dw, g[MLP2_W], g[MLP2_B], dg, D, F);
@@ -436,7 +451,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
                     memset(dx, 0, sizeof(dx));
                     linear_back(p[MLP1_W], r->lo, dh1, g[MLP1_W], g[MLP1_B], dx, F, D);
                     memcpy(dv, dw, sizeof(dv));
-                    layernorm_back(dx, r->lh, r->lr, p[LN_MLP_W], g[LN_MLP_W], g[LN_MLP_B], dv, D);
+                    layernorm_back(dx, r->lh, *r->lr, p[LN_MLP_W], g[LN_MLP_W], g[LN_MLP_B], dv, D);
                     /* cross-attention to the pool, residual */
                     memcpy(du, dv, sizeof(du));
                     if (c->shared) {
@@ -445,7 +460,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
                         attend_back(r->qc, pool, N, H, D, r->pc, dx, dq, dpool);
                         memset(dx, 0, sizeof(dx));
                         linear_back(p[CA_Q_W], r->co, dq, g[CA_Q_W], g[CA_Q_B], dx, D, D);
-                        layernorm_back(dx, r->ch, r->cr, p[LN_CROSS_W], g[LN_CROSS_W], g[LN_CROSS_B], du, D);
+                        layernorm_back(dx, r->ch, *r->cr, p[LN_CROSS_W], g[LN_CROSS_W], g[LN_CROSS_B], du, D);
                     }
                     /* self-attention over the agent's tokens, residual */
                     memset(dx, 0, sizeof(dx));
@@ -456,12 +471,12 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
                     float *dr = q == 0 ? dmt : dcur + (tbn + n) * D;
                     if (q == 1) memset(dr, 0, sizeof(float) * D);
                     for (int i = 0; i < D; i++) dr[i] += du[i];
-                    layernorm_back(dx, r->ah, r->ar, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dr, D);
+                    layernorm_back(dx, r->ah, *r->ar, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dr, D);
                 }
                 /* the memory token's own key and value, then its input m + pos */
                 memset(dx, 0, sizeof(dx));
                 linear_back(p[SA_KV_W], a->x0o, dkeys, g[SA_KV_W], g[SA_KV_B], dx, 2 * D, D);
-                layernorm_back(dx, a->x0h, a->x0r, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dmt, D);
+                layernorm_back(dx, a->x0h, *a->x0r, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dmt, D);
                 memcpy(dkvs + (tbn + n) * (size_t)(L - 1) * 2 * D, dkeys + 2 * D, sizeof(float) * (size_t)(L - 1) * 2 * D);
                 for (int i = 0; i < D; i++) { g[POS0][i] += dmt[i]; gmn[i] += dmt[i]; }
             }
@@ -470,7 +485,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
                     Agent *a = &s.agents[n];
                     memset(dx, 0, sizeof(dx));
                     linear_back(p[CA_KV_W], a->lmo, dpool + (size_t)n * 2 * D, g[CA_KV_W], g[CA_KV_B], dx, 2 * D, D);
-                    layernorm_back(dx, a->lmh, a->lmr, p[LN_MEM_W], g[LN_MEM_W], g[LN_MEM_B], gm + (size_t)n * D, D);
+                    layernorm_back(dx, a->lmh, *a->lmr, p[LN_MEM_W], g[LN_MEM_W], g[LN_MEM_B], gm + (size_t)n * D, D);
                 }
             /* through the reset: to the learned initial memory, or to the previous step's memory.
              * detach: the memory enters each step as a constant (after the reset), so neither. */
@@ -493,7 +508,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, const float *memo
 }
 
 /* The entry points: parts of the environments on OpenMP threads (parts.h). Forward args: y, memory,
- * memories; backward args: memories, dy, dmemory, dmemory0, dkvs, dcur, then one gradient pointer
+ * saved (or NULL); backward args: saved, dy, dmemory, dmemory0, dkvs, dcur, then one gradient pointer
  * array per part. */
 static int forward_part(const void *c, int b0, int b1, void *const *a, int part) {
     (void)part;

@@ -47,7 +47,10 @@ class _Loop(ctypes.Structure):
 
 def library(width: int, heads: int, keys: int, mlp: int) -> ctypes.CDLL | None:
     entries = ("memory_loop_forward_parts", "memory_loop_backward_parts")
-    return clib.build("memory_loop.c", entries, width=width, heads=heads, keys=keys, mlp=mlp)
+    lib = clib.build("memory_loop.c", entries, width=width, heads=heads, keys=keys, mlp=mlp)
+    if lib is not None:
+        lib.memory_loop_step_floats.restype = ctypes.c_size_t
+    return lib
 
 
 def _sizes(core) -> tuple[int, int, int, int]:
@@ -80,17 +83,20 @@ class _MemoryLoop(torch.autograd.Function):
         T, B, N, D, heads, L, F, _, _ = meta
         pointers = clib.pointers(params)
         loop = _loop(meta, inputs, pointers)
-        y, memory, memories = torch.empty(T, B, N, D), torch.empty(B, N, D), torch.empty(T, B, N, D)
         lib = library(D, heads, L, F)
-        clib.run(lib.memory_loop_forward_parts, loop, clib.split(B), [clib.ptr(t) for t in (y, memory, memories)])
-        ctx.meta = meta
-        ctx.save_for_backward(*inputs, memories, *params)
+        y, memory = torch.empty(T, B, N, D), torch.empty(B, N, D)
+        keep = any(ctx.needs_input_grad)  # every step's intermediates, for the backward to read
+        saved = torch.empty(T * B, lib.memory_loop_step_floats(ctypes.byref(loop))) if keep else None
+        clib.run(lib.memory_loop_forward_parts, loop, clib.split(B), [clib.ptr(t) for t in (y, memory, saved)])
+        if keep:
+            ctx.meta = meta
+            ctx.save_for_backward(*inputs, saved, *params)
         return y, memory
 
     @staticmethod
     def backward(ctx, dy, dmemory):
-        saved = ctx.saved_tensors
-        inputs, memories, params = saved[:7], saved[7], saved[8:]
+        saved_tensors = ctx.saved_tensors
+        inputs, saved, params = saved_tensors[:7], saved_tensors[7], saved_tensors[8:]
         memory0, kvs, cur = inputs[:3]
         T, B, N, D, heads, L, F, _, _ = ctx.meta
         pointers = clib.pointers(params)
@@ -101,7 +107,7 @@ class _MemoryLoop(torch.autograd.Function):
         ranges = clib.split(B)
         flat, sizes, grads = clib.per_worker_grads(params, len(ranges))
         lib = library(D, heads, L, F)
-        outs = [clib.ptr(t) for t in (memories, dy, dmemory, dmemory0, dkvs, dcur)]
+        outs = [clib.ptr(t) for t in (saved, dy, dmemory, dmemory0, dkvs, dcur)]
         clib.run(lib.memory_loop_backward_parts, loop, ranges, outs + grads)
         dparams = clib.summed(flat, sizes, params)
         return (None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
