@@ -213,7 +213,8 @@ class Trainer:
                 distributed.all_sum_grads(params, self.ctx)
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                 self.optimizer.step()
-                if not all(torch.isfinite(p).all() for p in self.policy.parameters()):
+                # one op over all parameters: a check per tensor was 2.5% of an update on the Bottleneck
+                if not torch.isfinite(torch.cat([p.detach().reshape(-1) for p in params])).all():
                     raise TrainingError(self._nonfinite("a parameter"))
                 for key, v in parts._asdict().items():
                     sums[key] = sums.get(key, 0.0) + float(v.detach())
