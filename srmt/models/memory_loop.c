@@ -191,38 +191,74 @@ static inline __attribute__((always_inline)) void layernorm_back(const float *dy
     for (int i = 0; i < D; i++) dx[i] += rstd * (dy[i] * w[i] - mean_g - xh[i] * mean_gx);
 }
 
+typedef int32_t v8i __attribute__((vector_size(32), aligned(4)));
+
+static inline __attribute__((always_inline)) v8 v8_splat(float x) { return (v8){x, x, x, x, x, x, x, x}; }
+/* mask ? a : b, mask from a vector comparison (all bits set or none) */
+static inline __attribute__((always_inline)) v8 v8_select(v8i mask, v8 a, v8 b) {
+    return (v8)(((v8i)a & mask) | ((v8i)b & ~mask));
+}
+
+/* e^x for x in [-87, 88]: x = n ln2 + r with |r| <= ln2 / 2, e^r by its degree-6 Taylor polynomial
+ * (relative error below 2e-7), 2^n put into the exponent bits. n is rounded by truncating
+ * x log2(e) + 128.5, positive over the whole range. */
+static inline __attribute__((always_inline)) v8 v8_exp(v8 x) {
+    x = v8_select(x < -87.0f, v8_splat(-87.0f), x);
+    x = v8_select(x > 88.0f, v8_splat(88.0f), x);
+    const v8i n = __builtin_convertvector(x * 1.44269504088896341f + 128.5f, v8i) - 128;
+    const v8 nf = __builtin_convertvector(n, v8);
+    const v8 r = (x - nf * 0.693359375f) + nf * 2.12194440e-4f; /* ln 2 in two parts, exact products */
+    v8 p = v8_splat(1.0f / 720.0f);
+    p = p * r + 1.0f / 120.0f;
+    p = p * r + 1.0f / 24.0f;
+    p = p * r + 1.0f / 6.0f;
+    p = p * r + 0.5f;
+    p = p * r + 1.0f;
+    p = p * r + 1.0f;
+    return p * (v8)((n + 127) << 23);
+}
+
 /* Softmax attention of one query q (D) over n keys [k | v] (each 2D wide), per head; blocked[j] = 1:
  * key j may not attend. p (heads, n) gets the weights; a row with every key blocked gets uniform
  * weights, as the eager code gives (callers never read it). Scores below the row's max by more than 80
- * get weight e^-80 relative, as the eager softmax's clamp. */
-static inline __attribute__((always_inline)) void attend(const float *q, const float *keys, int n, const uint8_t *blocked, int heads, int D, float *p,
-                   float *out) {
-    const int dh = D / heads;
+ * get weight e^-80 relative, as the eager softmax's clamp. The exponentials of all heads go through
+ * v8_exp together, and masking is a multiplication: the scalar expf calls and branches were a quarter
+ * of the forward. */
+static inline __attribute__((always_inline)) void attend(const float *q, const float *keys, int n,
+                                                         const uint8_t *blocked, int heads, int D, float *p,
+                                                         float *out) {
+    const int dh = D / heads, total = heads * n;
     const float scale = 1.0f / sqrtf((float)dh);
+    float open[n]; /* 1: may attend */
+    int any = 0;
+    for (int j = 0; j < n; j++) {
+        open[j] = blocked && blocked[j] ? 0.0f : 1.0f;
+        any |= open[j] != 0.0f;
+    }
     for (int h = 0; h < heads; h++) {
-        float *ph = p + (size_t)h * n;
-        float max = -INFINITY;
+        float *ph = p + (size_t)h * n, max = -INFINITY;
         for (int j = 0; j < n; j++) {
-            if (blocked && blocked[j]) { ph[j] = -INFINITY; continue; }
             const float *k = keys + (size_t)j * 2 * D + h * dh;
             float s = 0;
             for (int d = 0; d < dh; d++) s += q[h * dh + d] * k[d];
             ph[j] = s * scale;
-            if (ph[j] > max) max = ph[j];
+            max = open[j] != 0.0f && ph[j] > max ? ph[j] : max;
         }
-        float sum = 0;
-        if (max == -INFINITY) {
-            for (int j = 0; j < n; j++) ph[j] = 1.0f;
-            sum = (float)n;
-        } else {
-            for (int j = 0; j < n; j++) {
-                if (ph[j] == -INFINITY) { ph[j] = 0; continue; }
-                float s = ph[j] - max;
-                ph[j] = expf(s < -80.0f ? -80.0f : s);
-                sum += ph[j];
-            }
+        for (int j = 0; j < n; j++) { /* shifted and clamped; a fully blocked row: all 0, uniform below */
+            const float s = any ? ph[j] - max : 0.0f;
+            ph[j] = s < -80.0f ? -80.0f : s;
         }
-        for (int j = 0; j < n; j++) ph[j] /= sum;
+    }
+    int i = 0;
+    for (; i + 8 <= total; i += 8) V(p + i) = v8_exp(V(p + i));
+    for (; i < total; i++) p[i] = expf(p[i]);
+    for (int h = 0; h < heads; h++) {
+        float *ph = p + (size_t)h * n, sum = 0;
+        if (any)
+            for (int j = 0; j < n; j++) ph[j] *= open[j];
+        for (int j = 0; j < n; j++) sum += ph[j];
+        const float inv = 1.0f / sum;
+        for (int j = 0; j < n; j++) ph[j] *= inv;
         for (int d = 0; d < dh; d++) {
             float acc = 0;
             for (int j = 0; j < n; j++) acc += ph[j] * keys[(size_t)j * 2 * D + D + h * dh + d];
@@ -257,33 +293,6 @@ static inline __attribute__((always_inline)) void attend_back(const float *q, co
             for (int d = 0; d < dh; d++) { dq[h * dh + d] += ds * k[d]; dk[d] += ds * q[h * dh + d]; }
         }
     }
-}
-
-typedef int32_t v8i __attribute__((vector_size(32), aligned(4)));
-
-static inline __attribute__((always_inline)) v8 v8_splat(float x) { return (v8){x, x, x, x, x, x, x, x}; }
-/* mask ? a : b, mask from a vector comparison (all bits set or none) */
-static inline __attribute__((always_inline)) v8 v8_select(v8i mask, v8 a, v8 b) {
-    return (v8)(((v8i)a & mask) | ((v8i)b & ~mask));
-}
-
-/* e^x for x in [-87, 88]: x = n ln2 + r with |r| <= ln2 / 2, e^r by its degree-6 Taylor polynomial
- * (relative error below 2e-7), 2^n put into the exponent bits. n is rounded by truncating
- * x log2(e) + 128.5, positive over the whole range. */
-static inline __attribute__((always_inline)) v8 v8_exp(v8 x) {
-    x = v8_select(x < -87.0f, v8_splat(-87.0f), x);
-    x = v8_select(x > 88.0f, v8_splat(88.0f), x);
-    const v8i n = __builtin_convertvector(x * 1.44269504088896341f + 128.5f, v8i) - 128;
-    const v8 nf = __builtin_convertvector(n, v8);
-    const v8 r = (x - nf * 0.693359375f) + nf * 2.12194440e-4f; /* ln 2 in two parts, exact products */
-    v8 p = v8_splat(1.0f / 720.0f);
-    p = p * r + 1.0f / 120.0f;
-    p = p * r + 1.0f / 24.0f;
-    p = p * r + 1.0f / 6.0f;
-    p = p * r + 0.5f;
-    p = p * r + 1.0f;
-    p = p * r + 1.0f;
-    return p * (v8)((n + 127) << 23);
 }
 
 /* erf by Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7), the form ATen's vectorised CPU GELU uses, so
