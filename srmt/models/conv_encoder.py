@@ -45,10 +45,10 @@ def _taps_in_out(conv: torch.nn.Conv2d) -> torch.Tensor:
 
 class _Encode(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, sizes, blocks, obs, *weights):
+    def forward(ctx, sizes, blocks, keep, obs, *weights):
         M = obs.shape[0]
         enc = _Encoder(M, blocks, obs.data_ptr(), *[w.data_ptr() for w in weights])
-        keep = any(ctx.needs_input_grad)
+        # keep: the activations, for a backward (ctx.needs_input_grad is True under no_grad too)
         cells, filters = sizes["window"] ** 2, sizes["filters"]
         y = torch.empty(M, sizes["out"])
         saved = torch.empty(M, cells * filters * (1 + 2 * blocks)) if keep else None
@@ -72,7 +72,7 @@ class _Encode(torch.autograd.Function):
         ins = [clib.ptr(t) for t in (y, dy.contiguous(), saved)]
         clib.run(lib.encoder_backward_parts, enc, parts, ins + grads)
         d_stem_w, d_stem_b, d_block_w, d_block_b, d_proj_w, d_proj_b = clib.summed(flat, sizes, trained)
-        return None, None, None, d_stem_w, d_stem_b, d_block_w, None, d_block_b, d_proj_w, None, d_proj_b
+        return None, None, None, None, d_stem_w, d_stem_b, d_block_w, None, d_block_b, d_proj_w, None, d_proj_b
 
 
 def encode(encoder, x: torch.Tensor) -> torch.Tensor:
@@ -94,4 +94,6 @@ def encode(encoder, x: torch.Tensor) -> torch.Tensor:
     ]  # fmt: skip
     obs = x.permute(0, 2, 3, 1).reshape(M, S * S, C)  # cell-major
     sizes = _sizes(encoder)
-    return _Encode.apply(sizes, len(encoder.blocks), obs.contiguous(), *[w.contiguous() for w in weights])
+    weights = [w.contiguous() for w in weights]
+    keep = torch.is_grad_enabled() and any(w.requires_grad for w in weights)
+    return _Encode.apply(sizes, len(encoder.blocks), keep, obs.contiguous(), *weights)

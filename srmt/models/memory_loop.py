@@ -78,14 +78,15 @@ def _loop(meta: tuple[int, ...], inputs: tuple[torch.Tensor, ...], params: ctype
 
 class _MemoryLoop(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, meta, *tensors):
+    def forward(ctx, meta, keep, *tensors):
         inputs, params = tensors[:7], tensors[7:]
         T, B, N, D, heads, L, F, _, _ = meta
         pointers = clib.pointers(params)
         loop = _loop(meta, inputs, pointers)
         lib = library(D, heads, L, F)
         y, memory = torch.empty(T, B, N, D), torch.empty(B, N, D)
-        keep = any(ctx.needs_input_grad)  # every step's intermediates, for the backward to read
+        # keep: every step's intermediates, for the backward to read (ctx.needs_input_grad cannot tell:
+        # it is True under no_grad too)
         saved = torch.empty(T * B, lib.memory_loop_step_floats(ctypes.byref(loop))) if keep else None
         clib.run(lib.memory_loop_forward_parts, loop, clib.split(B), [clib.ptr(t) for t in (y, memory, saved)])
         if keep:
@@ -110,7 +111,7 @@ class _MemoryLoop(torch.autograd.Function):
         outs = [clib.ptr(t) for t in (saved, dy, dmemory, dmemory0, dkvs, dcur)]
         clib.run(lib.memory_loop_backward_parts, loop, ranges, outs + grads)
         dparams = clib.summed(flat, sizes, params)
-        return (None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
+        return (None, None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
 
 
 def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, active):
@@ -122,4 +123,6 @@ def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, ac
     T, B, N, D = current.shape
     meta = (T, B, N, *_sizes(core), int(core.shared), int(core.detach))
     masks = [m.contiguous().to(torch.uint8) for m in (blocked, pool_blocked, reset, active)]
-    return _MemoryLoop.apply(meta, memory.contiguous(), kv_steps.contiguous(), current.contiguous(), *masks, *params)
+    tensors = (memory.contiguous(), kv_steps.contiguous(), current.contiguous(), *masks, *params)
+    keep = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    return _MemoryLoop.apply(meta, keep, *tensors)
