@@ -114,6 +114,12 @@ class _MemoryLoop(torch.autograd.Function):
         return (None, None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
 
 
+def _bytes(mask: torch.Tensor) -> torch.Tensor:
+    """A mask as the C code reads it, one byte per entry; a bool tensor already is one (no copy)."""
+    mask = mask.contiguous()
+    return mask.view(torch.uint8) if mask.dtype == torch.bool else mask.to(torch.uint8)
+
+
 def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, active):
     """The fused form of ``MemoryTransformerCore``'s loop. memory (B, N, D); kv_steps (T, B, N, L-1, 2D),
     the history and current tokens' keys and values; current (T, B, N, D); blocked (T, B, N, 2, L)
@@ -122,7 +128,7 @@ def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, ac
     params = [p.contiguous() for p in _parameters(core)]
     T, B, N, D = current.shape
     meta = (T, B, N, *_sizes(core), int(core.shared), int(core.detach))
-    masks = [m.contiguous().to(torch.uint8) for m in (blocked, pool_blocked, reset, active)]
+    masks = [_bytes(m) for m in (blocked, pool_blocked, reset, active)]
     tensors = (memory.contiguous(), kv_steps.contiguous(), current.contiguous(), *masks, *params)
     keep = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
     return _MemoryLoop.apply(meta, keep, *tensors)
