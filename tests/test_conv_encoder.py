@@ -18,7 +18,9 @@ def encode(encoder, x, use_c: bool, monkeypatch):
         encoder.zero_grad()
         y = encoder(x)
     g = torch.Generator().manual_seed(1)
-    (y * torch.randn(y.shape, generator=g)).sum().backward()
+    # through a concatenation, as QPLEX's agent uses it: the output's gradient arrives as a strided view
+    both = torch.cat([y, torch.ones(len(y), 5)], -1)
+    (both * torch.randn(both.shape, generator=g)).sum().backward()
     return {"y": y.detach(), **{name: p.grad for name, p in encoder.named_parameters()}}
 
 

@@ -69,7 +69,8 @@ class _Encode(torch.autograd.Function):
         parts = clib.split(M)
         flat, sizes, grads = clib.per_worker_grads(trained, len(parts))
         lib = clib.build("conv_encoder.c", ENTRIES, **ctx.sizes)
-        ins = [clib.ptr(t) for t in (y, dy.contiguous(), saved)]
+        dy = dy.contiguous()  # a name for the copy: a temporary's memory would be freed before the call
+        ins = [clib.ptr(t) for t in (y, dy, saved)]
         clib.run(lib.encoder_backward_parts, enc, parts, ins + grads)
         d_stem_w, d_stem_b, d_block_w, d_block_b, d_proj_w, d_proj_b = clib.summed(flat, sizes, trained)
         return None, None, None, None, d_stem_w, d_stem_b, d_block_w, None, d_block_b, d_proj_w, None, d_proj_b
