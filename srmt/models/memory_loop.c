@@ -7,14 +7,14 @@
  *
  * Layout: float32, C-contiguous. Per step t, environment b, agent n: the memory m (after the reset),
  * the keys and values of the L-1 tokens that do not depend on the memory (history + current,
- * `kvs`), the current token (`cur`), masks as bytes (1 = may not attend / reset / active). A worker
- * handles environments [b0, b1); environments are independent, so callers run workers in parallel
+ * `kvs`), the current token (`cur`), masks as bytes (1 = may not attend / reset / active). A part
+ * handles environments [b0, b1); environments are independent, so parts run in parallel (parts.h)
  * with separate parameter-gradient buffers and add them up.
  *
  * Nothing here allocates per step: one scratch buffer per call. */
 #include <math.h>
 
-/* The widths are compile-time constants (fused.py builds one library per model size), so that the
+/* The widths are compile-time constants (memory_loop.py builds one library per model size), so that the
  * products over them unroll and stay in registers: with run-time widths the forward's products spent
  * most of their time storing and reloading partial sums. */
 #if !defined(WIDTH) || !defined(HEADS) || !defined(KEYS) || !defined(MLP)
@@ -135,7 +135,7 @@ static void scratch_free(Scratch *s) { free(s->buf); free(s->agents); free(s->ro
 
 /* Eight floats at a time (GCC/Clang vector extensions: AVX where built with it, SSE pairs elsewhere);
  * aligned(4) makes every load and store an unaligned one, so rows need no padding. The widths are
- * multiples of 8 (fused.py checks). */
+ * multiples of 8 (memory_loop.py checks). */
 typedef float v8 __attribute__((vector_size(32), aligned(4)));
 #define V(ptr) (*(v8 *)(ptr))
 
