@@ -27,8 +27,12 @@ def _sizes(encoder) -> dict[str, int]:
             "out": encoder.proj.out_features}  # fmt: skip
 
 
+def _library(sizes: dict[str, int]) -> ctypes.CDLL | None:
+    return clib.build("conv_encoder.c", ENTRIES, **sizes)
+
+
 def library(encoder) -> ctypes.CDLL | None:
-    return clib.build("conv_encoder.c", ENTRIES, **_sizes(encoder))
+    return _library(_sizes(encoder))
 
 
 def usable(encoder, x: torch.Tensor) -> bool:
@@ -52,7 +56,7 @@ class _Encode(torch.autograd.Function):
         cells, filters = sizes["window"] ** 2, sizes["filters"]
         y = torch.empty(M, sizes["out"])
         saved = torch.empty(M, cells * filters * (1 + 2 * blocks)) if keep else None
-        lib = clib.build("conv_encoder.c", ENTRIES, **sizes)
+        lib = _library(sizes)
         clib.run(lib.encoder_forward_parts, enc, clib.split(M), [clib.ptr(y), clib.ptr(saved)])
         if keep:
             ctx.sizes, ctx.blocks = sizes, blocks
@@ -68,7 +72,7 @@ class _Encode(torch.autograd.Function):
         trained = (stem_w, stem_b, block_w, block_b, proj_w, proj_b)  # the other two are copies' layouts
         parts = clib.split(M)
         flat, sizes, grads = clib.per_worker_grads(trained, len(parts))
-        lib = clib.build("conv_encoder.c", ENTRIES, **ctx.sizes)
+        lib = _library(ctx.sizes)
         dy = dy.contiguous()  # a name for the copy: a temporary's memory would be freed before the call
         ins = [clib.ptr(t) for t in (y, dy, saved)]
         clib.run(lib.encoder_backward_parts, enc, parts, ins + grads)

@@ -26,7 +26,7 @@ PARAMS = (
 )  # fmt: skip
 
 
-# Attribute getters, not named_parameters(): that walks the module tree, 5% of a training update.
+# Attribute getters, not named_parameters(): that walks the module tree, 3% of a training update (cProfile).
 _CROSS = ("block.ln_cross.", "block.ln_memory.", "block.cross_attn.")
 _OWN = {shared: [n for n in PARAMS[:-2] if shared or not n.startswith(_CROSS)] for shared in (True, False)}
 _GET = {shared: operator.attrgetter(*names) for shared, names in _OWN.items()}
