@@ -39,6 +39,37 @@ def test_straight_through_samples_are_one_hot_with_gradients():
     assert bool((mode.argmax(-1) == logits.detach().argmax(-1)).all())
 
 
+def test_evaluation_samples_the_posterior_from_each_episodes_own_noise():
+    """The authors sample the posterior when acting; evaluation does so from the episode's stream, so
+    the same seed gives the same state and another seed another one, while the action noise stays
+    what every other policy gets."""
+    from srmt.config import ModelConfig
+    from srmt.eval.runner import policy_act_fn
+    from srmt.eval.sampling import gumbel_noise
+    from srmt.models.policy import NUM_ACTIONS
+
+    torch.manual_seed(0)
+    agent = MambaAgent(ModelConfig(), TINY)
+    B, N, D, S = 6, 3, TINY.deterministic, TINY.stoch
+    obs = torch.randint(0, 2, (B, N, 3, 5, 5)).float()
+    state, reset, active = (
+        agent.initial_state(B, N),
+        torch.ones(B, N, dtype=torch.bool),
+        torch.ones(B, N, dtype=torch.bool),
+    )
+
+    def posterior(seeds, greedy=False):
+        return policy_act_fn(agent, greedy, torch.tensor(seeds))(obs, state, reset, active, 3)[1][..., D : D + S]
+
+    first, again, other = posterior(range(B)), posterior(range(B)), posterior(range(100, 100 + B))
+    torch.testing.assert_close(first, again, rtol=0, atol=0)
+    assert bool((first != other).any())  # sampled: the mode would not depend on the seed
+    mode = posterior(range(B), greedy=True)
+    assert bool((first != mode).any()) and torch.equal(mode, posterior(range(100, 100 + B), greedy=True))
+    wide = gumbel_noise(torch.arange(B), 3, N, agent.noise_per_agent)
+    torch.testing.assert_close(wide[..., :NUM_ACTIONS], gumbel_noise(torch.arange(B), 3, N, NUM_ACTIONS))
+
+
 def test_kl_balancing_matches_a_hand_computation():
     post = torch.tensor([[[0.0, 1.0], [2.0, -1.0]]], requires_grad=True)  # 1 sample, 2 categoricals, 2 classes
     prior = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]], requires_grad=True)

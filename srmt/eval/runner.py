@@ -34,11 +34,14 @@ def episode_seed(case: Case, torch_seed: int = 0) -> int:
 
 
 def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None = None) -> ActFn:
-    """Greedy actions, or samples driven by each episode's own stream (``seeds`` (B,))."""
+    """Greedy actions, or samples driven by each episode's own stream (``seeds`` (B,)). A policy that
+    samples more than its action per step (MAMBA's posterior) says how many values it needs per agent
+    (``noise_per_agent``); the first NUM_ACTIONS of them are the same for every policy."""
     policy.eval()
+    width = getattr(policy, "noise_per_agent", NUM_ACTIONS)
 
     def act(obs, state, reset, active, step):
-        noise = None if greedy else gumbel_noise(seeds, step, obs.shape[1], NUM_ACTIONS).to(obs.device)
+        noise = None if greedy else gumbel_noise(seeds, step, obs.shape[1], width).to(obs.device)
         out = policy.act(obs, state, reset, active, greedy=greedy, gumbel=noise)
         return out.action, out.state
 

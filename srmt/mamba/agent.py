@@ -4,9 +4,12 @@ agents of the environment: MAMBA's agents communicate at execution time.
 
 It acts like ``ActorCritic`` (``initial_state``, ``act``), so evaluation, rendering and the test suites
 take it unchanged. The recurrent state per agent is [h, z, last action one-hot, was on the board].
-At evaluation the posterior's most likely class stands for its sample, so that an episode depends only
-on the action noise that evaluation fixes per episode; actions are sampled from the actor as the
-authors execute (``greedy`` takes the most likely).
+The authors sample the posterior whenever the agent acts, and so does evaluation here: its per-episode
+noise (``noise_per_agent`` values per agent and step) draws the action from its first NUM_ACTIONS values
+and the posterior's categoricals from the rest, so an episode still depends on its own seed only.
+``greedy`` takes the most likely class and action. (Until 2026-12-18 evaluation took the posterior's
+most likely class: a policy trained on sampled states then failed where it succeeds, CSR 0.05 against
+1.0 on the training maps for one checkpoint.)
 """
 
 from __future__ import annotations
@@ -40,6 +43,12 @@ class MambaAgent(nn.Module):
                         init(p.data)
 
     @property
+    def noise_per_agent(self) -> int:
+        """Per-episode sampling noise an evaluation gives per agent and step: the action's, then the
+        posterior's (categoricals x classes)."""
+        return NUM_ACTIONS + self.cfg.stoch
+
+    @property
     def state_dim(self) -> int:
         return self.cfg.deterministic + self.cfg.stoch + NUM_ACTIONS + 1
 
@@ -56,18 +65,29 @@ class MambaAgent(nn.Module):
         return torch.cat([h, z, F.one_hot(action, NUM_ACTIONS).to(h.dtype), alive.to(h.dtype)[..., None]], -1)
 
     def observe(self, obs: torch.Tensor, state: torch.Tensor, reset: torch.Tensor, active: torch.Tensor,
-                generator: torch.Generator | None = None, mode: bool = False):  # fmt: skip
+                generator: torch.Generator | None = None, mode: bool = False,
+                gumbel: torch.Tensor | None = None):  # fmt: skip
         """One filtering step: obs (B, N, C, S, S), the state before it, reset (B, N) (a new episode:
-        zero state), who is on the board now (B, N) -> feature [z, h] (B, N, F), h, z."""
+        zero state), who is on the board now (B, N) -> feature [z, h] (B, N, F), h, z. The posterior
+        is sampled (``generator``, or ``gumbel`` (B, N, stoch) noise) or its mode taken (``mode``)."""
         h, z, action, alive = self.unpack(state * (~reset)[..., None])
         alive = torch.where(reset, active, alive)  # at an episode's start the zero state stands for everyone
         h = self.model.transition(h, z, action, alive)
         embed = self.model.encoder(obs.flatten(2).float())
-        z = sample_categoricals(self.model.posterior(h, embed), generator, mode)
+        logits = self.model.posterior(h, embed)  # (B, N, K, C)
+        if gumbel is not None:
+            gumbel = gumbel.reshape(logits.shape)
+        z = sample_categoricals(logits, generator, mode, gumbel)
         return torch.cat([z, h], -1), h, z
 
     @torch.no_grad()
     def act(self, obs, state, reset, active, greedy: bool = False, generator=None, gumbel=None) -> ActOutput:
-        feature, h, z = self.observe(obs, state, reset, active, mode=True)
-        action, log_prob = choose_actions(self.actor(feature), greedy, generator, gumbel)
+        """As ``ActorCritic.act``; ``gumbel`` (B, N, noise_per_agent) is the action's noise followed by
+        the posterior's (an action-only (B, N, NUM_ACTIONS) noise leaves the posterior to ``generator``)."""
+        action_noise = posterior_noise = None
+        if gumbel is not None:
+            action_noise, posterior_noise = gumbel[..., :NUM_ACTIONS], gumbel[..., NUM_ACTIONS:]
+            posterior_noise = posterior_noise if posterior_noise.shape[-1] else None
+        feature, h, z = self.observe(obs, state, reset, active, generator, mode=greedy, gumbel=posterior_noise)
+        action, log_prob = choose_actions(self.actor(feature), greedy, generator, action_noise)
         return ActOutput(action, log_prob, self.critic(feature, active), self.pack(h, z, action, active))

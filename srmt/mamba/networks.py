@@ -27,12 +27,17 @@ from .config import MambaConfig
 MAX_AGENTS = 256  # rows of the agent-index position table (the POGEMA benchmark's fork raised 30 to 256)
 
 
-def sample_categoricals(logits: torch.Tensor, generator: torch.Generator | None = None, mode: bool = False):
+def sample_categoricals(logits: torch.Tensor, generator: torch.Generator | None = None, mode: bool = False,
+                        gumbel: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
     """One-hot draws from categoricals ``logits`` (..., K, C) -> (..., K*C), with straight-through
-    gradients: the forward value is the one-hot, the gradient that of the probabilities."""
+    gradients: the forward value is the one-hot, the gradient that of the probabilities. The draw is
+    the most likely class (``mode``), argmax(logits + ``gumbel``) (a draw fixed by the noise, shaped
+    like ``logits``), or one from ``generator``."""
     probs = torch.softmax(logits, -1)
     if mode:
         index = probs.argmax(-1)
+    elif gumbel is not None:
+        index = (torch.log_softmax(logits, -1) + gumbel).argmax(-1)
     else:
         index = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, generator=generator).reshape(probs.shape[:-1])
     one_hot = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
