@@ -156,6 +156,39 @@ def test_gradient_reaches_memory_head_and_first_inputs_through_the_unroll(grad, 
     assert (float(x.grad[0].abs().sum()) > 0) == flows
 
 
+def test_history_windows_of_an_unroll_are_the_queue_step_by_step():
+    """The unroll's history windows (index arithmetic over all steps at once) hold, and pass gradients
+    to, what the one-step queue gives step after step, through resets, inactive agents and a partly
+    filled initial history."""
+    core = core_of("srmt")
+    H = core.H
+    x, reset, active = random_inputs(3)
+    reset[0] = False  # the initial history must matter
+    g = torch.Generator().manual_seed(4)
+    history0 = torch.randn(B, N, H, D, generator=g)
+    filled0 = torch.rand(B, N, H, generator=g) > 0.3
+
+    def leaves():
+        return x.clone().requires_grad_(True), history0.clone().requires_grad_(True)
+
+    xa, ha = leaves()
+    windows, filled = core._histories(xa, ha, filled0, reset, active)  # (T+1, B, N, H, D), (T+1, B, N, H)
+    xb, hb = leaves()
+    steps, flags, h, f = [], [], hb, filled0
+    for t in range(T):
+        pair, pair_filled = core._histories(xb[t : t + 1], h, f, reset[t : t + 1], active[t : t + 1])
+        steps.append(pair[0]), flags.append(pair_filled[0])
+        h, f = pair[1], pair_filled[1]
+    steps, flags = torch.stack(steps + [h]), torch.stack(flags + [f])
+    torch.testing.assert_close(windows, steps, rtol=0, atol=0)
+    assert torch.equal(filled, flags)
+    cotangent = torch.randn(windows.shape, generator=g)
+    (windows * cotangent).sum().backward()
+    (steps * cotangent).sum().backward()
+    torch.testing.assert_close(xa.grad, xb.grad)
+    torch.testing.assert_close(ha.grad, hb.grad)
+
+
 @pytest.mark.parametrize("name", ALL_CORES)
 @pytest.mark.parametrize(
     "device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))]
