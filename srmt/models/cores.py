@@ -142,23 +142,24 @@ class MemoryTransformerCore(Core):
         memory, history0, filled0 = self.unpack(state)
         history, filled = self._histories(x, history0, filled0, reset, active)  # (T+1, B, N, H, D), (T+1, B, N, H)
         tokens = torch.cat([history[:T], x[:, :, :, None]], 3) + self.pos[self.m :]  # (T, B, N, H+1, D)
-        kv = self.block.keys_values(tokens)  # (T, B, N, H+1, 2D)
         ones = torch.ones(T, B, N, 1, dtype=torch.bool, device=x.device)
         keys = torch.cat(([ones] if self.memory else []) + [filled[:T], ones], 3)  # (T, B, N, L)
         # (T, B, N, Q, L, 1), True = may not attend: the rows of the wanted tokens, inverted once here
         blocked = (~(keys[:, :, :, None, :] & self.allowed))[..., None]
         if not self.memory:  # nothing is recurrent: every step at once
+            kv = self.block.keys_values(tokens)  # (T, B, N, H+1, 2D)
             rows = tokens[:, :, :, -1:].reshape(T * B, N, 1, D)
             out = self.block(rows, kv.reshape(T * B * N, L, 2 * D), blocked.reshape(T * B * N, 1, L, 1))
             y = self.ln_f(out).reshape(T, B, N, D)
         else:
             # An environment with no active agent left would mask every key; its outputs are unused.
             pool_blocked = (~active & active.any(2, keepdim=True))[:, :, None, :, None]  # (T, B, 1, N, 1)
-            current = tokens[:, :, :, -1]  # (T, B, N, D)
-            if memory_loop.usable(self, x):
+            if memory_loop.usable(self, x):  # keys and values computed in the loop's C code
                 masks = blocked[..., 0], pool_blocked[:, :, 0, :, 0]
-                y, memory = memory_loop.fused_loop(self, memory, kv, current, *masks, reset, active)
+                y, memory = memory_loop.fused_loop(self, memory, tokens, *masks, reset, active)
             else:
+                kv = self.block.keys_values(tokens)  # (T, B, N, H+1, 2D)
+                current = tokens[:, :, :, -1]  # (T, B, N, D)
                 y, memory = self._loop(memory, kv, current, blocked, pool_blocked, reset, active)
         parts = [memory] if self.memory else []
         new_state = torch.cat(parts + [history[T].reshape(B, N, H * D), filled[T].float()], -1)

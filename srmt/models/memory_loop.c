@@ -6,8 +6,9 @@
  * MemoryTransformerCore's eager loop (cores.py), which stays the reference: tests compare both.
  *
  * Layout: float32, C-contiguous. Per step t, environment b, agent n: the memory m (after the reset),
- * the keys and values of the L-1 tokens that do not depend on the memory (history + current,
- * `kvs`), the current token (`cur`), masks as bytes (1 = may not attend / reset / active). A part
+ * the L-1 tokens that do not depend on the memory (history, then current, position added: `tokens`;
+ * their keys and values are computed here, and their gradients are this loop's), masks as bytes
+ * (1 = may not attend / reset / active). A part
  * handles environments [b0, b1); environments are independent, so parts run in parallel (parts.h)
  * with separate parameter-gradient buffers and add them up.
  *
@@ -36,8 +37,7 @@ enum {
 typedef struct {
     int T, B, N, D, heads, L, F, shared, detach;
     const float *memory0; /* (B, N, D) */
-    const float *kvs;     /* (T, B, N, L-1, 2D) */
-    const float *cur;     /* (T, B, N, D) */
+    const float *tokens;  /* (T, B, N, L-1, D): history tokens, then the current one */
     const uint8_t *blocked; /* (T, B, N, 2, L) */
     const uint8_t *pool_blocked; /* (T, B, N) */
     const uint8_t *reset, *active; /* (T, B, N) */
@@ -321,6 +321,18 @@ static inline __attribute__((always_inline)) void gelu_back(const float *h, cons
     }
 }
 
+/* The self-attention keys and values [k | v] (L-1, 2D) of one agent's L-1 tokens (L-1, D), wt_kv the
+ * transposed kv weight: LayerNorm, then the kv projection, per token. */
+static inline __attribute__((always_inline)) void token_keys(const float *tokens, const float *wt_kv,
+                                                             const float *const *p, float *keys) {
+    const int D = WIDTH;
+    float xh[WIDTH], out[WIDTH], rstd;
+    for (int j = 0; j < KEYS - 1; j++) {
+        layernorm(tokens + (size_t)j * D, p[LN_SELF_W], p[LN_SELF_B], xh, &rstd, out, D);
+        linear(wt_kv, p[SA_KV_B], out, keys + (size_t)j * 2 * D, 2 * D, D);
+    }
+}
+
 /* One step of environment b: every agent's memory row and current row through the block. `m` in each
  * agent must hold the step's memory (after the reset). Fills the scratch. */
 static void step_forward(const Loop *c, Scratch *s, int t, int b) {
@@ -333,7 +345,7 @@ static void step_forward(const Loop *c, Scratch *s, int t, int b) {
         layernorm(a->mt, p[LN_SELF_W], p[LN_SELF_B], a->x0h, a->x0r, a->x0o, D);
         linear(s->wt[SA_KV_W], p[SA_KV_B], a->x0o, a->kvm, 2 * D, D);
         memcpy(a->keys, a->kvm, sizeof(float) * 2 * D);
-        memcpy(a->keys + 2 * D, c->kvs + (tbn + n) * (size_t)(L - 1) * 2 * D, sizeof(float) * (size_t)(L - 1) * 2 * D);
+        token_keys(c->tokens + (tbn + n) * (size_t)(L - 1) * D, s->wt[SA_KV_W], p, a->keys + 2 * D);
         if (c->shared) {
             layernorm(a->m, p[LN_MEM_W], p[LN_MEM_B], a->lmh, a->lmr, a->lmo, D);
             linear(s->wt[CA_KV_W], p[CA_KV_B], a->lmo, a->pk, 2 * D, D);
@@ -347,7 +359,7 @@ static void step_forward(const Loop *c, Scratch *s, int t, int b) {
         Agent *a = &s->agents[n];
         for (int q = 0; q < 2; q++) {
             Row *r = &s->rows[2 * n + q];
-            memcpy(r->r, q == 0 ? a->mt : c->cur + (tbn + n) * D, sizeof(float) * D);
+            memcpy(r->r, q == 0 ? a->mt : c->tokens + ((tbn + n) * (L - 1) + L - 2) * D, sizeof(float) * D);
             layernorm(r->r, p[LN_SELF_W], p[LN_SELF_B], r->ah, r->ar, r->ao, D);
             linear(s->wt[SA_Q_W], p[SA_Q_B], r->ao, r->qv, D, D);
             attend(r->qv, a->keys, L, c->blocked + ((tbn + n) * 2 + q) * L, H, D, r->ps, r->att);
@@ -413,10 +425,10 @@ static int memory_loop_forward(const Loop *c, int b0, int b1, float *y, float *m
 }
 
 /* Backward over environments [b0, b1). dy (T, B, N, D), dmemory (B, N, D): the gradients of the
- * outputs. Writes dmemory0 (B, N, D), dkvs (T, B, N, L-1, 2D), dcur (T, B, N, D) for these
- * environments and adds the parameters' gradients into grads[i] (same shapes as the parameters). */
+ * outputs. Writes dmemory0 (B, N, D) and dtokens (T, B, N, L-1, D) for these environments and adds
+ * the parameters' gradients into grads[i] (same shapes as the parameters). */
 static int memory_loop_backward(const Loop *c, int b0, int b1, float *saved, const float *dy,
-                         const float *dmemory, float *dmemory0, float *dkvs, float *dcur, float *const *grads) {
+                         const float *dmemory, float *dmemory0, float *dtokens, float *const *grads) {
     if (c->D != WIDTH || c->heads != HEADS || c->L != KEYS || c->F != MLP) return -2;
     Scratch s;
     if (scratch_init(&s, c)) { scratch_free(&s); return -1; }
@@ -424,7 +436,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, float *saved, con
     const float *const *p = c->p;
     float *const *g = grads;
     float dm[N * D], gm[N * D], dpool[N * 2 * D], pool[N * 2 * D], dkeys[L * 2 * D];
-    float df[D], dw[D], dv[D], du[D], dx[D], dq[D], dmt[D], dh1[F];
+    float df[D], dw[D], dv[D], du[D], dx[D], dq[D], dmt[D], dh1[F], dcur[D];
     for (int b = b0; b < b1; b++) {
         memcpy(dm, dmemory + (size_t)b * N * D, sizeof(float) * N * D);
         for (int t = c->T - 1; t >= 0; t--) {
@@ -477,7 +489,7 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, float *saved, con
                     attend_back(r->qv, a->keys, L, H, D, r->ps, dx, dq, dkeys);
                     memset(dx, 0, sizeof(dx));
                     linear_back(p[SA_Q_W], r->ao, dq, g[SA_Q_W], g[SA_Q_B], dx, D, D);
-                    float *dr = q == 0 ? dmt : dcur + (tbn + n) * D;
+                    float *dr = q == 0 ? dmt : dcur;
                     if (q == 1) memset(dr, 0, sizeof(float) * D);
                     for (int i = 0; i < D; i++) dr[i] += du[i];
                     layernorm_back(dx, r->ah, *r->ar, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dr, D);
@@ -486,7 +498,19 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, float *saved, con
                 memset(dx, 0, sizeof(dx));
                 linear_back(p[SA_KV_W], a->x0o, dkeys, g[SA_KV_W], g[SA_KV_B], dx, 2 * D, D);
                 layernorm_back(dx, a->x0h, *a->x0r, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dmt, D);
-                memcpy(dkvs + (tbn + n) * (size_t)(L - 1) * 2 * D, dkeys + 2 * D, sizeof(float) * (size_t)(L - 1) * 2 * D);
+                /* the other tokens' keys and values, recomputed up to the LayerNorm, then their inputs;
+                 * the current token's also gets its row's gradient */
+                const float *tok = c->tokens + (tbn + n) * (size_t)(L - 1) * D;
+                float *dtok = dtokens + (tbn + n) * (size_t)(L - 1) * D;
+                memset(dtok, 0, sizeof(float) * (size_t)(L - 1) * D);
+                for (int j = 0; j < L - 1; j++) {
+                    float xh[D], out[D], rstd;
+                    layernorm(tok + (size_t)j * D, p[LN_SELF_W], p[LN_SELF_B], xh, &rstd, out, D);
+                    memset(dx, 0, sizeof(dx));
+                    linear_back(p[SA_KV_W], out, dkeys + (size_t)(j + 1) * 2 * D, g[SA_KV_W], g[SA_KV_B], dx, 2 * D, D);
+                    layernorm_back(dx, xh, rstd, p[LN_SELF_W], g[LN_SELF_W], g[LN_SELF_B], dtok + (size_t)j * D, D);
+                }
+                for (int i = 0; i < D; i++) dtok[(size_t)(L - 2) * D + i] += dcur[i];
                 for (int i = 0; i < D; i++) { g[POS0][i] += dmt[i]; gmn[i] += dmt[i]; }
             }
             if (c->shared)
@@ -517,14 +541,14 @@ static int memory_loop_backward(const Loop *c, int b0, int b1, float *saved, con
 }
 
 /* The entry points: parts of the environments on OpenMP threads (parts.h). Forward args: y, memory,
- * saved (or NULL); backward args: saved, dy, dmemory, dmemory0, dkvs, dcur, then one gradient pointer
+ * saved (or NULL); backward args: saved, dy, dmemory, dmemory0, dtokens, then one gradient pointer
  * array per part. */
 static int forward_part(const void *c, int b0, int b1, void *const *a, int part) {
     (void)part;
     return memory_loop_forward(c, b0, b1, a[0], a[1], a[2]);
 }
 static int backward_part(const void *c, int b0, int b1, void *const *a, int part) {
-    return memory_loop_backward(c, b0, b1, a[0], a[1], a[2], a[3], a[4], a[5], a[6 + part]);
+    return memory_loop_backward(c, b0, b1, a[0], a[1], a[2], a[3], a[4], a[5 + part]);
 }
 int memory_loop_forward_parts(const Loop *c, int parts, const int *bounds, void *const *args) {
     return run_parts(forward_part, c, parts, bounds, args);

@@ -41,7 +41,7 @@ def _parameters(core) -> list[torch.Tensor]:
 
 class _Loop(ctypes.Structure):
     _fields_ = [(name, ctypes.c_int) for name in ("T", "B", "N", "D", "heads", "L", "F", "shared", "detach")] + [
-        (name, ctypes.c_void_p) for name in ("memory0", "kvs", "cur", "blocked", "pool_blocked", "reset", "active", "p")
+        (name, ctypes.c_void_p) for name in ("memory0", "tokens", "blocked", "pool_blocked", "reset", "active", "p")
     ]
 
 
@@ -67,7 +67,7 @@ def usable(core: torch.nn.Module, x: torch.Tensor) -> bool:
 
 
 def _loop(meta: tuple[int, ...], inputs: tuple[torch.Tensor, ...], params: ctypes.Array) -> _Loop:
-    """The C struct over ``inputs`` (memory0, kvs, cur, blocked, pool_blocked, reset, active); the
+    """The C struct over ``inputs`` (memory0, tokens, blocked, pool_blocked, reset, active); the
     tensors and ``params`` must outlive it."""
     loop = _Loop(*meta)
     for (name, _), t in zip(_Loop._fields_[len(meta) :], inputs):
@@ -76,10 +76,13 @@ def _loop(meta: tuple[int, ...], inputs: tuple[torch.Tensor, ...], params: ctype
     return loop
 
 
+INPUTS = 6  # memory0, tokens and the four masks, before the parameters
+
+
 class _MemoryLoop(torch.autograd.Function):
     @staticmethod
     def forward(ctx, meta, keep, *tensors):
-        inputs, params = tensors[:7], tensors[7:]
+        inputs, params = tensors[:INPUTS], tensors[INPUTS:]
         T, B, N, D, heads, L, F, _, _ = meta
         pointers = clib.pointers(params)
         loop = _loop(meta, inputs, pointers)
@@ -97,21 +100,21 @@ class _MemoryLoop(torch.autograd.Function):
     @staticmethod
     def backward(ctx, dy, dmemory):
         saved_tensors = ctx.saved_tensors
-        inputs, saved, params = saved_tensors[:7], saved_tensors[7], saved_tensors[8:]
-        memory0, kvs, cur = inputs[:3]
+        inputs, saved, params = saved_tensors[:INPUTS], saved_tensors[INPUTS], saved_tensors[INPUTS + 1 :]
+        memory0, tokens = inputs[:2]
         T, B, N, D, heads, L, F, _, _ = ctx.meta
         pointers = clib.pointers(params)
         loop = _loop(ctx.meta, inputs, pointers)
         dy = torch.zeros(T, B, N, D) if dy is None else dy.contiguous()
         dmemory = torch.zeros(B, N, D) if dmemory is None else dmemory.contiguous()
-        dmemory0, dkvs, dcur = torch.empty_like(memory0), torch.empty_like(kvs), torch.empty_like(cur)
+        dmemory0, dtokens = torch.empty_like(memory0), torch.empty_like(tokens)
         ranges = clib.split(B)
         flat, sizes, grads = clib.per_worker_grads(params, len(ranges))
         lib = library(D, heads, L, F)
-        outs = [clib.ptr(t) for t in (saved, dy, dmemory, dmemory0, dkvs, dcur)]
+        outs = [clib.ptr(t) for t in (saved, dy, dmemory, dmemory0, dtokens)]
         clib.run(lib.memory_loop_backward_parts, loop, ranges, outs + grads)
         dparams = clib.summed(flat, sizes, params)
-        return (None, None, dmemory0, dkvs, dcur, None, None, None, None, *dparams)
+        return (None, None, dmemory0, dtokens, None, None, None, None, *dparams)
 
 
 def _bytes(mask: torch.Tensor) -> torch.Tensor:
@@ -120,15 +123,15 @@ def _bytes(mask: torch.Tensor) -> torch.Tensor:
     return mask.view(torch.uint8) if mask.dtype == torch.bool else mask.to(torch.uint8)
 
 
-def fused_loop(core, memory, kv_steps, current, blocked, pool_blocked, reset, active):
-    """The fused form of ``MemoryTransformerCore``'s loop. memory (B, N, D); kv_steps (T, B, N, L-1, 2D),
-    the history and current tokens' keys and values; current (T, B, N, D); blocked (T, B, N, 2, L)
-    True = may not attend; pool_blocked (T, B, N); reset, active (T, B, N). Returns y (T, B, N, D) and
-    the memory after the last step (B, N, D)."""
+def fused_loop(core, memory, tokens, blocked, pool_blocked, reset, active):
+    """The fused form of ``MemoryTransformerCore``'s loop, with the tokens' keys and values.
+    memory (B, N, D); tokens (T, B, N, L-1, D), the history tokens and the current one, positions
+    added; blocked (T, B, N, 2, L) True = may not attend; pool_blocked (T, B, N); reset, active
+    (T, B, N). Returns y (T, B, N, D) and the memory after the last step (B, N, D)."""
     params = [p.contiguous() for p in _parameters(core)]
-    T, B, N, D = current.shape
+    T, B, N, _, D = tokens.shape
     meta = (T, B, N, *_sizes(core), int(core.shared), int(core.detach))
     masks = [_bytes(m) for m in (blocked, pool_blocked, reset, active)]
-    tensors = (memory.contiguous(), kv_steps.contiguous(), current.contiguous(), *masks, *params)
+    tensors = (memory.contiguous(), tokens.contiguous(), *masks, *params)
     keep = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
     return _MemoryLoop.apply(meta, keep, *tensors)
