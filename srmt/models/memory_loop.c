@@ -139,56 +139,87 @@ static void scratch_free(Scratch *s) { free(s->buf); free(s->agents); free(s->ro
 typedef float v8 __attribute__((vector_size(32), aligned(4)));
 #define V(ptr) (*(v8 *)(ptr))
 
+/* The sum of a vector's eight floats, as a tree (a sequential sum would be a chain of seven adds). */
+static inline __attribute__((always_inline)) float hsum(v8 v) {
+    return ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]));
+}
+
 /* y = W x + b from Wt = W^T (in, out): a sum of columns, vectorised over the outputs (a dot product per
- * output would end in a horizontal sum each, most of the cost at these widths). */
+ * output would end in a horizontal sum each, most of the cost at these widths). Four partial sums per
+ * output vector: one chain of dependent multiply-adds would wait on each add's latency (at 16 or 32
+ * outputs there are only two or four vectors to interleave). */
 static inline __attribute__((always_inline)) void linear(const float *Wt, const float *b, const float *x, float *y,
                                                          int out, int in) {
     for (int o = 0; o < out; o += 8) {
-        v8 acc = V(b + o);
-        for (int i = 0; i < in; i++) acc += x[i] * V(Wt + (size_t)i * out + o);
-        V(y + o) = acc;
+        v8 a0 = V(b + o), a1 = {0}, a2 = {0}, a3 = {0};
+        int i = 0;
+        for (; i + 4 <= in; i += 4) {
+            a0 += x[i] * V(Wt + (size_t)i * out + o);
+            a1 += x[i + 1] * V(Wt + (size_t)(i + 1) * out + o);
+            a2 += x[i + 2] * V(Wt + (size_t)(i + 2) * out + o);
+            a3 += x[i + 3] * V(Wt + (size_t)(i + 3) * out + o);
+        }
+        for (; i < in; i++) a0 += x[i] * V(Wt + (size_t)i * out + o);
+        V(y + o) = (a0 + a1) + (a2 + a3);
     }
 }
 
-/* dW += dy x^T, db += dy, dx += W^T dy (dx may be NULL). */
+/* dW += dy x^T, db += dy, dx += W^T dy (dx may be NULL). The input gradient as four partial sums over
+ * the outputs, for the same reason as in linear. */
 static inline __attribute__((always_inline)) void linear_back(const float *W, const float *x, const float *dy,
                                                               float *dW, float *db, float *dx, int out, int in) {
     for (int o = 0; o < out; o++) {
         const float g = dy[o];
         float *dw = dW + (size_t)o * in;
-        const float *w = W + (size_t)o * in;
         db[o] += g;
-        for (int i = 0; i < in; i += 8) {
-            V(dw + i) += g * V(x + i);
-            if (dx) V(dx + i) += g * V(w + i);
+        for (int i = 0; i < in; i += 8) V(dw + i) += g * V(x + i);
+    }
+    if (!dx) return;
+    for (int i = 0; i < in; i += 8) {
+        v8 a0 = V(dx + i), a1 = {0}, a2 = {0}, a3 = {0};
+        int o = 0;
+        for (; o + 4 <= out; o += 4) {
+            a0 += dy[o] * V(W + (size_t)o * in + i);
+            a1 += dy[o + 1] * V(W + (size_t)(o + 1) * in + i);
+            a2 += dy[o + 2] * V(W + (size_t)(o + 2) * in + i);
+            a3 += dy[o + 3] * V(W + (size_t)(o + 3) * in + i);
         }
+        for (; o < out; o++) a0 += dy[o] * V(W + (size_t)o * in + i);
+        V(dx + i) = (a0 + a1) + (a2 + a3);
     }
 }
 
+/* LayerNorm of x (D, a multiple of 8), eight features per vector op: y, the normalised xh and 1/std. */
 static inline __attribute__((always_inline)) void layernorm(const float *x, const float *w, const float *b, float *xh, float *rstd, float *y, int D) {
-    float mean = 0, var = 0;
-    for (int i = 0; i < D; i++) mean += x[i];
-    mean /= D;
-    for (int i = 0; i < D; i++) { float d = x[i] - mean; var += d * d; }
-    const float r = 1.0f / sqrtf(var / D + 1e-5f);
-    for (int i = 0; i < D; i++) { xh[i] = (x[i] - mean) * r; y[i] = xh[i] * w[i] + b[i]; }
+    v8 sum = {0}, sq = {0};
+    for (int i = 0; i < D; i += 8) sum += V(x + i);
+    const float mean = hsum(sum) / D;
+    for (int i = 0; i < D; i += 8) {
+        const v8 d = V(x + i) - mean;
+        sq += d * d;
+    }
+    const float r = 1.0f / sqrtf(hsum(sq) / D + 1e-5f);
+    for (int i = 0; i < D; i += 8) {
+        const v8 h = (V(x + i) - mean) * r;
+        V(xh + i) = h;
+        V(y + i) = h * V(w + i) + V(b + i);
+    }
     *rstd = r;
 }
 
 /* dx += the LayerNorm input gradient; dw, db accumulate. */
 static inline __attribute__((always_inline)) void layernorm_back(const float *dy, const float *xh, float rstd, const float *w, float *dw, float *db,
                            float *dx, int D) {
-    float mean_g = 0, mean_gx = 0;
-    for (int i = 0; i < D; i++) {
-        const float g = dy[i] * w[i];
-        mean_g += g;
-        mean_gx += g * xh[i];
-        dw[i] += dy[i] * xh[i];
-        db[i] += dy[i];
+    v8 sum_g = {0}, sum_gx = {0};
+    for (int i = 0; i < D; i += 8) {
+        const v8 g = V(dy + i) * V(w + i);
+        sum_g += g;
+        sum_gx += g * V(xh + i);
+        V(dw + i) += V(dy + i) * V(xh + i);
+        V(db + i) += V(dy + i);
     }
-    mean_g /= D;
-    mean_gx /= D;
-    for (int i = 0; i < D; i++) dx[i] += rstd * (dy[i] * w[i] - mean_g - xh[i] * mean_gx);
+    const float mean_g = hsum(sum_g) / D, mean_gx = hsum(sum_gx) / D;
+    for (int i = 0; i < D; i += 8) V(dx + i) += rstd * (V(dy + i) * V(w + i) - mean_g - V(xh + i) * mean_gx);
 }
 
 typedef int32_t v8i __attribute__((vector_size(32), aligned(4)));
