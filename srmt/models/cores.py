@@ -167,9 +167,9 @@ class MemoryTransformerCore(Core):
         return y, torch.where(untouched[..., None], state, new_state)
 
     def _loop(self, memory, kv, current, blocked, pool_blocked, reset, active):
-        """The recurrent loop, step by step: the reference for ``memory_loop.fused_loop`` (same arguments,
-        with the masks' trailing axes as ``unroll`` builds them). Returns y (T, B, N, D) and the memory
-        after the last step."""
+        """The recurrent loop, step by step: the reference for ``memory_loop.fused_loop``, which takes the
+        tokens and computes their keys and values ``kv`` itself (the masks with trailing axes as
+        ``unroll`` builds them here). Returns y (T, B, N, D) and the memory after the last step."""
         T, B, N, D = current.shape
         L = self.L
         init = self.memory_init.expand(B, N, D)
