@@ -60,47 +60,62 @@ INLINE void pad(const float *in, int cin, int relu_in, float *out) {
             }
 }
 
-/* out = b + the 3x3 convolution of the padded map in (SIDE^2, cin) with w [9][cin][FILTERS]
- * (b NULL: no bias), out (CELLS, FILTERS). A row of WINDOW cells at a time: each weight vector is
- * loaded once per row and feeds WINDOW independent sums. */
-INLINE void conv(const float *in, int cin, const float *w, const float *b, float *out) {
-    for (int r = 0; r < WINDOW; r++) {
-        v8 acc[WINDOW][FILTERS / 8];
+/* Rows r0 .. r0 + ROWS - 1 of conv's output (ROWS a constant at each call, so the sums stay in
+ * registers): each weight vector is loaded once and feeds ROWS * WINDOW independent sums. */
+INLINE void conv_rows(const float *in, int cin, const float *w, const float *b, float *out, int r0, const int ROWS) {
+    v8 acc[2][WINDOW][FILTERS / 8];
+    for (int q = 0; q < ROWS; q++)
         for (int c = 0; c < WINDOW; c++)
-            for (int o = 0; o < FILTERS / 8; o++) acc[c][o] = b ? V(b + 8 * o) : (v8){0};
-        for (int k = 0; k < 9; k++) {
-            const float *row = in + ((r + k / 3) * SIDE + k % 3) * cin; /* tap k of cell (r, 0) */
-            for (int i = 0; i < cin; i++) {
-                const float *wk = w + ((size_t)k * cin + i) * FILTERS;
-                for (int o = 0; o < FILTERS / 8; o++) {
-                    const v8 wv = V(wk + 8 * o);
-                    for (int c = 0; c < WINDOW; c++) acc[c][o] += row[c * cin + i] * wv;
-                }
+            for (int o = 0; o < FILTERS / 8; o++) acc[q][c][o] = b ? V(b + 8 * o) : (v8){0};
+    for (int k = 0; k < 9; k++) {
+        const float *tap = in + ((r0 + k / 3) * SIDE + k % 3) * cin; /* tap k of cell (r0, 0) */
+        for (int i = 0; i < cin; i++) {
+            const float *wk = w + ((size_t)k * cin + i) * FILTERS;
+            for (int o = 0; o < FILTERS / 8; o++) {
+                const v8 wv = V(wk + 8 * o);
+                for (int q = 0; q < ROWS; q++)
+                    for (int c = 0; c < WINDOW; c++) acc[q][c][o] += tap[(q * SIDE + c) * cin + i] * wv;
             }
         }
-        for (int c = 0; c < WINDOW; c++)
-            for (int o = 0; o < FILTERS / 8; o++) V(out + (r * WINDOW + c) * FILTERS + 8 * o) = acc[c][o];
     }
+    for (int q = 0; q < ROWS; q++)
+        for (int c = 0; c < WINDOW; c++)
+            for (int o = 0; o < FILTERS / 8; o++) V(out + ((r0 + q) * WINDOW + c) * FILTERS + 8 * o) = acc[q][c][o];
 }
 
-/* dw [9][cin][FILTERS] += the weight gradient of conv over the padded map in, db += the bias's. */
+/* out = b + the 3x3 convolution of the padded map in (SIDE^2, cin) with w [9][cin][FILTERS]
+ * (b NULL: no bias), out (CELLS, FILTERS). Two rows of cells at a time where their sums fit the 16
+ * vector registers (8 filters): one row's WINDOW sums were too few to hide the multiply-adds' latency. */
+INLINE void conv(const float *in, int cin, const float *w, const float *b, float *out) {
+    int r = 0;
+    if (FILTERS == 8)
+        for (; r + 2 <= WINDOW; r += 2) conv_rows(in, cin, w, b, out, r, 2);
+    for (; r < WINDOW; r++) conv_rows(in, cin, w, b, out, r, 1);
+}
+
+/* dw [9][cin][FILTERS] += the weight gradient of conv over the padded map in, db += the bias's. One
+ * partial sum per column of cells, added up at the end: with one or two chains of dependent
+ * multiply-adds per weight vector the sums waited on each add's latency. */
 INLINE void conv_weight_grad(const float *in, int cin, const float *dout, float *dw, float *db) {
     for (int p = 0; p < CELLS; p++)
         for (int o = 0; o < FILTERS / 8; o++) V(db + 8 * o) += V(dout + p * FILTERS + 8 * o);
     for (int k = 0; k < 9; k++)
         for (int i = 0; i < cin; i++) {
-            v8 even[FILTERS / 8] = {0}, odd[FILTERS / 8] = {0}; /* two chains: alternate columns */
+            v8 acc[WINDOW][FILTERS / 8];
+            for (int c = 0; c < WINDOW; c++)
+                for (int o = 0; o < FILTERS / 8; o++) acc[c][o] = (v8){0};
             for (int r = 0; r < WINDOW; r++) {
                 const float *row = in + ((r + k / 3) * SIDE + k % 3) * cin + i;
                 const float *g = dout + r * WINDOW * FILTERS;
                 for (int c = 0; c < WINDOW; c++)
-                    for (int o = 0; o < FILTERS / 8; o++) {
-                        const v8 t = row[c * cin] * V(g + c * FILTERS + 8 * o);
-                        if (c & 1) odd[o] += t; else even[o] += t;
-                    }
+                    for (int o = 0; o < FILTERS / 8; o++) acc[c][o] += row[c * cin] * V(g + c * FILTERS + 8 * o);
             }
             float *dwk = dw + ((size_t)k * cin + i) * FILTERS;
-            for (int o = 0; o < FILTERS / 8; o++) V(dwk + 8 * o) += even[o] + odd[o];
+            for (int o = 0; o < FILTERS / 8; o++) {
+                v8 sum = acc[0][o];
+                for (int c = 1; c < WINDOW; c++) sum += acc[c][o];
+                V(dwk + 8 * o) += sum;
+            }
         }
 }
 
