@@ -44,6 +44,10 @@ def test_episode_streams_do_not_depend_on_the_batch():
     torch.testing.assert_close(a[2], b[0])
     torch.testing.assert_close(a[0], b[1])
     assert not torch.equal(a[0], a[1])
+    # a rollout's steps in one call: each step's values as a call of its own gives them
+    steps = episode_uniforms(torch.tensor([7, 8, 9]), torch.tensor([3, 4, 5]), num_agents=2, num_actions=5)
+    assert steps.shape == (3, 3, 2, 5) and torch.equal(steps[0], a)
+    assert torch.equal(steps[2], episode_uniforms(torch.tensor([7, 8, 9]), step=5, num_agents=2, num_actions=5))
     # Gumbel-max draws follow the softmax.
     logits = torch.tensor([0.0, 1.0, -1.0, 2.0, 0.5])
     seeds = torch.arange(20000)

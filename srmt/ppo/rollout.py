@@ -77,8 +77,9 @@ class RolloutWorker:
         env, policy = self.env, self.policy
         state0 = self.state.clone()
         obs, actions, log_prob, value, reward, ends, resets, actives = ([] for _ in range(8))
-        for _ in range(T):
-            noise = gumbel_noise(self.stream, self.step, env.N, NUM_ACTIONS)
+        steps = torch.arange(self.step, self.step + T, device=env.device)
+        noises = gumbel_noise(self.stream, steps, env.N, NUM_ACTIONS)  # (T, B, N, A), each step's as before
+        for noise in noises:
             out = policy.act(self.obs, self.state, self.reset, self.active, gumbel=noise)
             self.step += 1
             next_obs, r, terminated, truncated, info = env.step(out.action)
