@@ -176,28 +176,6 @@ def test_goal_outside_window_is_projected_to_edge():
     assert env.observe()[0, 0, 2, 1, 2] == 1.0
 
 
-@pytest.mark.parametrize("r", [1, 2, 5])
-def test_window_rows_copied_by_the_kernel_equal_index_select(r, monkeypatch):
-    """The observation's row copy (window_rows.c) against torch.index_select, and a start outside the
-    storage is an error naming it, not a read beyond it."""
-    from srmt.envs import observe
-
-    env = env_for("a..#\n.#.b\nA..B\n.#..", "soft", on_target="restart", r=r)
-    starts = torch.randint(0, env.rows.shape[0], (3, 4, 2 * r + 1), generator=torch.Generator().manual_seed(r))
-    assert observe._rows_library(2 * r + 1) is not None, "the row kernel should build here"
-    got = observe.read_windows(env, starts)
-    want = env.rows.index_select(0, starts.reshape(-1)).view(*starts.shape, 2 * r + 1)
-    assert torch.equal(got, want)
-    with monkeypatch.context() as m:  # the whole observation both ways
-        m.setattr(observe, "_rows_library", lambda width: None)
-        eager = env.observe()
-    assert torch.equal(env.observe(), eager)
-    bad = starts.clone()
-    bad[1, 2, 0] = env.rows.shape[0]
-    with pytest.raises(IndexError, match="outside the engine's storage"):
-        observe.read_windows(env, bad)
-
-
 def test_auto_reset_replays_layout_and_reports_final_obs():
     env = env_for("aA", "priority", on_target="finish", r=1)
     obs, rew, term, trunc, info = act(env, RIGHT)

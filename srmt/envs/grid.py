@@ -99,7 +99,6 @@ class GridEnv:
         S = 2 * obs_radius + 1
         plane = self.cells + 1
         storage = torch.zeros(B * 2 * plane + S, device=dev)
-        self.storage = storage
         self.planes = storage[: B * 2 * plane].view(B, 2, plane)
         # Every run of S consecutive cells of the storage, as a row: a window is S of these rows.
         self.rows = storage.as_strided((storage.numel() - S + 1, S), (1, 1))
@@ -110,7 +109,6 @@ class GridEnv:
         self.obstacles = self.planes[:, 0]
         self.obstacles[:, : self.cells] = 1.0
         self.board = self.planes[:, 1]
-        self._board_base = self.env_base + plane  # (B, 1) storage offset of each environment's board
         # Who stands where (active agents only), for O(B*N) conflict checks; and a zeroed scratch grid.
         self.occ = torch.full((B, self.cells + 1), -1, dtype=torch.int32, device=dev)
         self._scratch = torch.zeros(B, self.cells + 1, dtype=torch.int32, device=dev)
@@ -304,7 +302,7 @@ class GridEnv:
             # POGEMA hides an agent on its goal: it leaves the board and stops acting.
             self.active = active & ~arrived
             hidden = torch.where(arrived, self.pos, self.cells)
-            self._fill_board(hidden, 0.0)
+            self.board.scatter_(1, hidden, 0.0)
             self.occ.scatter_(1, hidden, -1)
         elif self.on_target == "restart":
             self.goal_idx = torch.where(arrived, (self.goal_idx + 1) % self.goal_len, self.goal_idx)
@@ -333,15 +331,10 @@ class GridEnv:
         one; a soft-system agent that entered a cell vacated by a higher index is cleared again by that
         agent's later write; a soft-system agent that stays rewrites its own cell."""
         sink = self.cells
-        self._fill_board(torch.where(moved, self.pos, sink), 0.0)
-        self._fill_board(torch.where(moved & ~late_enter, new_pos, sink), 1.0)
-        self._fill_board(torch.where(self.active & ~moved, self.pos, sink), 1.0)
+        self.board.scatter_(1, torch.where(moved, self.pos, sink), 0.0)
+        self.board.scatter_(1, torch.where(moved & ~late_enter, new_pos, sink), 1.0)
+        self.board.scatter_(1, torch.where(self.active & ~moved, self.pos, sink), 1.0)
         self.board[:, sink] = 0.0
-
-    def _fill_board(self, cells: torch.Tensor, value: float) -> None:
-        """board[b, cells[b, n]] = value, as one index_fill_ of the flat storage: scatter_ along the
-        board's strided rows took 2.5x as long (27 against 11 us for 1024 x 2 cells, one thread)."""
-        self.storage.index_fill_(0, (self._board_base + cells).view(-1), value)
 
     def _record(self, arrived: torch.Tensor, on_goal: torch.Tensor, done: torch.Tensor) -> None:
         first = arrived & (self.arrival_step == 0)

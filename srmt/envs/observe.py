@@ -3,44 +3,21 @@
 
 from __future__ import annotations
 
-import ctypes
 from collections.abc import Callable
-from pathlib import Path
 
 import torch
-
-from ..models import clib
-
-
-def _rows_library(width: int) -> ctypes.CDLL | None:
-    lib = clib.build(Path(__file__).with_name("window_rows.c"), ("read_rows",), width=width)
-    if lib is not None:
-        lib.read_rows.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p]
-    return lib
 
 
 def read_windows(env, row_starts: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
     """Window rows of the engine's storage: ``row_starts`` (..., R) storage offsets -> (..., R, S).
 
     A window of S x S cells is S runs of S consecutive cells, so selecting whole rows reads S values
-    per index instead of one, which is what makes large observation radii cheap. On a CPU the rows
-    are copied by ``window_rows.c`` (index_select spent ~10 ns per row); elsewhere, or without a C
-    compiler, by index_select."""
+    per index instead of one, which is what makes large observation radii cheap."""
     S = 2 * env.r + 1
     flat = row_starts.reshape(-1)
-    rows = env.rows
-    lib = _rows_library(S) if rows.device.type == "cpu" and rows.dtype == torch.float32 else None
-    if lib is None:
-        if out is None:
-            return rows.index_select(0, flat).view(*row_starts.shape, S)
-        return torch.index_select(rows, 0, flat, out=out.view(flat.numel(), S))
-    flat = flat.contiguous().long()
     if out is None:
-        out = torch.empty(*row_starts.shape, S)
-    assert out.is_contiguous() and out.dtype == torch.float32
-    if lib.read_rows(rows.data_ptr(), rows.shape[0], flat.data_ptr(), flat.numel(), out.data_ptr()):
-        raise IndexError(f"read_windows: a row offset is outside the engine's storage (0..{rows.shape[0] - 1})")
-    return out.view(*row_starts.shape, S)
+        return env.rows.index_select(0, flat).view(*row_starts.shape, S)
+    return torch.index_select(env.rows, 0, flat, out=out.view(flat.numel(), S))
 
 
 def window_row_starts(env, plane: int, centres: torch.Tensor) -> torch.Tensor:

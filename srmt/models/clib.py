@@ -34,16 +34,16 @@ def enabled() -> bool:
     return os.environ.get("SRMT_FUSED", "1") != "0"
 
 
-def build(source: str | Path, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | None:
-    """``source`` (a C file beside this module, or a path) compiled with ``-D<NAME>=<value>`` per
-    size, its ``entries`` returning int; None, with one warning, where it cannot be built."""
-    key = (str(source), tuple(sorted(sizes.items())))
+def build(source: str, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | None:
+    """``source`` (a C file beside this module) compiled with ``-D<NAME>=<value>`` per size, its
+    ``entries`` returning int; None, with one warning, where it cannot be built."""
+    key = (source, tuple(sorted(sizes.items())))
     if key in _built:
         return _built[key]
     _built[key] = None
     if not enabled():
         return None
-    path = source if isinstance(source, Path) else Path(__file__).with_name(source)
+    path = Path(__file__).with_name(source)
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None or platform.system() not in ("Linux", "Darwin"):
         warnings.warn(f"srmt: no C compiler found; {path.stem} runs its eager (slower) PyTorch code", stacklevel=3)
