@@ -95,7 +95,10 @@ def test_weights_start_as_the_authors_initialise_them():
     from srmt.config import ModelConfig
 
     agent = MambaAgent(ModelConfig(), MambaConfig())
-    for name, w in [("encoder", agent.model.encoder[2].weight), ("critic", agent.critic.out[0].weight)]:
+    for name, w in [
+        ("encoder", agent.model.encoder[2].weight.detach()),
+        ("critic", agent.critic.out[0].weight.detach()),
+    ]:
         bound = (6.0 / sum(w.shape)) ** 0.5  # Xavier-uniform; PyTorch's default would be 1/sqrt(fan_in)
         assert float(w.abs().max()) <= bound and float(w.std()) == pytest.approx(bound / 3**0.5, rel=0.05), name
     for w in (agent.actor.net[0].weight, agent.actor.net[2].weight, agent.actor.net[4].weight):  # orthogonal
