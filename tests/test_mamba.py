@@ -104,7 +104,7 @@ def test_weights_start_as_the_authors_initialise_them():
     for w in (agent.actor.net[0].weight, agent.actor.net[2].weight, agent.actor.net[4].weight):  # orthogonal
         small = w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
         torch.testing.assert_close(small, torch.eye(small.shape[0]), atol=1e-4, rtol=0)
-    default = MambaAgent(ModelConfig(), MambaConfig(weight_init="pytorch")).model.encoder[2].weight
+    default = MambaAgent(ModelConfig(), MambaConfig(weight_init="pytorch")).model.encoder[2].weight.detach()
     assert float(default.abs().max()) <= 1 / default.shape[1] ** 0.5  # PyTorch's bound, below Xavier's here
     with pytest.raises(ValueError, match="weight_init"):
         MambaConfig(weight_init="he").validate()
