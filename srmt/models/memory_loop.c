@@ -144,28 +144,35 @@ static inline __attribute__((always_inline)) float hsum(v8 v) {
     return ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]));
 }
 
-/* y = W x + b from Wt = W^T (in, out): a sum of columns, vectorised over the outputs (a dot product per
- * output would end in a horizontal sum each, most of the cost at these widths). Four partial sums per
- * output vector: one chain of dependent multiply-adds would wait on each add's latency (at 16 or 32
- * outputs there are only two or four vectors to interleave). */
-static inline __attribute__((always_inline)) void linear(const float *Wt, const float *b, const float *x, float *y,
-                                                         int out, int in) {
-    for (int o = 0; o < out; o += 8) {
-        v8 a0 = V(b + o), a1 = {0}, a2 = {0}, a3 = {0};
-        int i = 0;
-        for (; i + 4 <= in; i += 4) {
-            a0 += x[i] * V(Wt + (size_t)i * out + o);
-            a1 += x[i + 1] * V(Wt + (size_t)(i + 1) * out + o);
-            a2 += x[i + 2] * V(Wt + (size_t)(i + 2) * out + o);
-            a3 += x[i + 3] * V(Wt + (size_t)(i + 3) * out + o);
+/* y = init + sum_k s[k] * M[k, :] for a row-major M (K, J), J a multiple of 8: a sum of rows,
+ * vectorised over j (a dot product per output would end in a horizontal sum each, most of the cost
+ * at these widths). Four partial sums per output vector: one chain of dependent multiply-adds would
+ * wait on each add's latency (at 16 or 32 outputs there are only two or four vectors to interleave).
+ * y may be init. */
+static inline __attribute__((always_inline)) void sum_rows(const float *M, const float *s, const float *init,
+                                                           float *y, int K, int J) {
+    for (int j = 0; j < J; j += 8) {
+        v8 a0 = V(init + j), a1 = {0}, a2 = {0}, a3 = {0};
+        int k = 0;
+        for (; k + 4 <= K; k += 4) {
+            a0 += s[k] * V(M + (size_t)k * J + j);
+            a1 += s[k + 1] * V(M + (size_t)(k + 1) * J + j);
+            a2 += s[k + 2] * V(M + (size_t)(k + 2) * J + j);
+            a3 += s[k + 3] * V(M + (size_t)(k + 3) * J + j);
         }
-        for (; i < in; i++) a0 += x[i] * V(Wt + (size_t)i * out + o);
-        V(y + o) = (a0 + a1) + (a2 + a3);
+        for (; k < K; k++) a0 += s[k] * V(M + (size_t)k * J + j);
+        V(y + j) = (a0 + a1) + (a2 + a3);
     }
 }
 
-/* dW += dy x^T, db += dy, dx += W^T dy (dx may be NULL). The input gradient as four partial sums over
- * the outputs, for the same reason as in linear. */
+/* y = W x + b from Wt = W^T (in, out): the rows of Wt weighted by x. */
+static inline __attribute__((always_inline)) void linear(const float *Wt, const float *b, const float *x, float *y,
+                                                         int out, int in) {
+    sum_rows(Wt, x, b, y, in, out);
+}
+
+/* dW += dy x^T, db += dy, dx += W^T dy (dx may be NULL): the input gradient is the rows of W (out, in)
+ * weighted by dy. */
 static inline __attribute__((always_inline)) void linear_back(const float *W, const float *x, const float *dy,
                                                               float *dW, float *db, float *dx, int out, int in) {
     for (int o = 0; o < out; o++) {
@@ -174,19 +181,7 @@ static inline __attribute__((always_inline)) void linear_back(const float *W, co
         db[o] += g;
         for (int i = 0; i < in; i += 8) V(dw + i) += g * V(x + i);
     }
-    if (!dx) return;
-    for (int i = 0; i < in; i += 8) {
-        v8 a0 = V(dx + i), a1 = {0}, a2 = {0}, a3 = {0};
-        int o = 0;
-        for (; o + 4 <= out; o += 4) {
-            a0 += dy[o] * V(W + (size_t)o * in + i);
-            a1 += dy[o + 1] * V(W + (size_t)(o + 1) * in + i);
-            a2 += dy[o + 2] * V(W + (size_t)(o + 2) * in + i);
-            a3 += dy[o + 3] * V(W + (size_t)(o + 3) * in + i);
-        }
-        for (; o < out; o++) a0 += dy[o] * V(W + (size_t)o * in + i);
-        V(dx + i) = (a0 + a1) + (a2 + a3);
-    }
+    if (dx) sum_rows(W, dy, dx, dx, out, in);
 }
 
 /* LayerNorm of x (D, a multiple of 8), eight features per vector op: y, the normalised xh and 1/std. */
