@@ -466,7 +466,9 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 took = time.perf_counter() - began
                 s = finished(out, spec)
                 if proc.returncode != 0 or s is None:
-                    if not stopping["signum"]:
+                    if stopping["signum"]:  # it stopped on the signal before the loop below could park it
+                        _park_running(work / name, out / "inflight" / name)
+                    else:
                         failed += 1
                         print(f"FAILED   {name} (exit {proc.returncode}; see {work / (name + '.stderr')})",
                               file=sys.stderr, flush=True)  # fmt: skip
