@@ -83,11 +83,10 @@ class MambaAgent(nn.Module):
     @torch.no_grad()
     def act(self, obs, state, reset, active, greedy: bool = False, generator=None, gumbel=None) -> ActOutput:
         """As ``ActorCritic.act``; ``gumbel`` (B, N, noise_per_agent) is the action's noise followed by
-        the posterior's (an action-only (B, N, NUM_ACTIONS) noise leaves the posterior to ``generator``)."""
+        the posterior's."""
         action_noise = posterior_noise = None
         if gumbel is not None:
-            action_noise, posterior_noise = gumbel[..., :NUM_ACTIONS], gumbel[..., NUM_ACTIONS:]
-            posterior_noise = posterior_noise if posterior_noise.shape[-1] else None
+            action_noise, posterior_noise = gumbel.split([NUM_ACTIONS, self.cfg.stoch], -1)
         feature, h, z = self.observe(obs, state, reset, active, generator, mode=greedy, gumbel=posterior_noise)
         action, log_prob = choose_actions(self.actor(feature), greedy, generator, action_noise)
         return ActOutput(action, log_prob, self.critic(feature, active), self.pack(h, z, action, active))
