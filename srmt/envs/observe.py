@@ -3,9 +3,40 @@
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
+
+from ..models import clib
+
+
+class _Windows(ctypes.Structure):  # windows.c's Windows
+    _fields_ = [("N", ctypes.c_int64), ("W", ctypes.c_int64), ("cells", ctypes.c_int64),
+                ("obstacle", ctypes.c_float), ("goal_marker", ctypes.c_int)]  # fmt: skip
+
+
+def _windows_library(side: int) -> ctypes.CDLL | None:
+    return clib.build(Path(__file__).with_name("windows.c"), ("windows_parts",), side=side)
+
+
+def fused_windows(env, obstacle: float, goal_marker: bool) -> torch.Tensor | None:
+    """(B, N, 3, S*S) from ``windows.c``: the obstacle window (``obstacle`` where there is one, else
+    0), the board window, and zeros or, with ``goal_marker``, the one-hot of ``goal_slot``. None where
+    the kernel does not apply (not a CPU float32 batch, no C compiler): callers then use PyTorch."""
+    if env.device.type != "cpu" or env.planes.dtype != torch.float32:
+        return None
+    S = 2 * env.r + 1
+    lib = _windows_library(S)
+    if lib is None:
+        return None
+    pos, goal = env.pos.contiguous(), env.goal.contiguous()
+    out = torch.empty(env.B, env.N, 3, S * S)
+    ctx = _Windows(env.N, env.W, env.cells, obstacle, int(goal_marker))
+    clib.run(lib.windows_parts, ctx, clib.split(env.B), [clib.ptr(env.planes), clib.ptr(pos), clib.ptr(goal),
+                                                          clib.ptr(out)])  # fmt: skip
+    return out
 
 
 def read_windows(env, row_starts: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
@@ -51,6 +82,9 @@ def goal_marker(env) -> torch.Tensor:
 def pogema_observation(env) -> torch.Tensor:
     """POGEMA's default observation: obstacles, agents (POGEMA's board), own goal marker."""
     B, N, S = env.B, env.N, 2 * env.r + 1
+    fused = fused_windows(env, 1.0, goal_marker=True)
+    if fused is not None:
+        return fused.view(B, N, 3, S, S)
     # All three channels in one row selection written straight into the output: obstacle rows,
     # board rows, and rows of zeros for the goal channel, whose one marker is set afterwards.
     rows = env.window_rows
@@ -96,6 +130,11 @@ def srmt_observation(env) -> torch.Tensor:
        path's end).
     """
     S = 2 * env.r + 1
+    fused = fused_windows(env, -1.0, goal_marker=False)  # (B, N, 3, S*S): -obstacles, board, zeros
+    if fused is not None:
+        fused[:, :, 0] += path_marker(env)
+        fused[:, :, 2] = other_goals_marker(env)
+        return fused.view(env.B, env.N, 3, S, S)
     obs = torch.stack(
         [
             path_marker(env) - gather_windows(env, 0, env.pos),

@@ -34,22 +34,24 @@ def enabled() -> bool:
     return os.environ.get("SRMT_FUSED", "1") != "0"
 
 
-def build(source: str, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | None:
-    """``source`` (a C file beside this module) compiled with ``-D<NAME>=<value>`` per size, its
-    ``entries`` returning int; None, with one warning, where it cannot be built."""
-    key = (source, tuple(sorted(sizes.items())))
+def build(source: str | Path, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | None:
+    """``source`` (a C file beside this module, or a path) compiled with ``-D<NAME>=<value>`` per
+    size, its ``entries`` returning int; None, with one warning, where it cannot be built. The
+    headers beside this module (``parts.h``) are on the include path."""
+    key = (str(source), tuple(sorted(sizes.items())))
     if key in _built:
         return _built[key]
     _built[key] = None
     if not enabled():
         return None
-    path = Path(__file__).with_name(source)
+    path = source if isinstance(source, Path) else Path(__file__).with_name(source)
+    here = Path(__file__).parent
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None or platform.system() not in ("Linux", "Darwin"):
         warnings.warn(f"srmt: no C compiler found; {path.stem} runs its eager (slower) PyTorch code", stacklevel=3)
         return None
     flags = [*FLAGS, *(f"-D{name.upper()}={value}" for name, value in sorted(sizes.items()))]
-    headers = b"".join(h.read_bytes() for h in sorted(path.parent.glob("*.h")))
+    headers = b"".join(h.read_bytes() for h in sorted(here.glob("*.h")))
     # -march=native code runs only where it was built: the machine is part of the key
     digest = hashlib.sha256(path.read_bytes() + headers + " ".join(flags).encode() + platform.node().encode())
     target = _cache_dir() / f"{path.stem}-{digest.hexdigest()[:16]}.so"
@@ -59,7 +61,7 @@ def build(source: str, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | 
             with tempfile.TemporaryDirectory(dir=target.parent) as tmp:  # atomic: parallel runs may build at once
                 built = Path(tmp) / target.name
                 for extra in ([OPENMP], []):  # e.g. Apple's clang has no OpenMP: the parts then run in turn
-                    done = subprocess.run([compiler, *flags, *extra, "-o", str(built), str(path), "-lm"],
+                    done = subprocess.run([compiler, *flags, *extra, f"-I{here}", "-o", str(built), str(path), "-lm"],
                                           capture_output=True, text=True, timeout=120)  # fmt: skip
                     if done.returncode == 0:
                         break
