@@ -41,7 +41,7 @@ static int windows_part(const void *ctx, int start, int stop, void *const *args,
             float *o = out + i * 3 * AREA;
             for (int row = 0; row < SIDE; row++) {
                 const int64_t first = p + (row - R) * W - R;
-                for (int k = 0; k < SIDE; k++) o[row * SIDE + k] = obst[first + k] > 0.0f ? c->obstacle : 0.0f;
+                for (int k = 0; k < SIDE; k++) o[row * SIDE + k] = obst[first + k] * c->obstacle + 0.0f;  /* + 0: -0 becomes 0 */
                 memcpy(o + AREA + row * SIDE, board + first, sizeof(float) * SIDE);
             }
             memset(o + 2 * AREA, 0, sizeof(float) * AREA);
