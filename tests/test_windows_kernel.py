@@ -44,7 +44,7 @@ def test_kernel_equals_the_pytorch_observation_along_random_trajectories(observa
         assert torch.equal(fused, _pytorch_observation(env, monkeypatch))
         assert not (torch.signbit(fused) & (fused == 0)).any()  # no -0.0 (equal compares them as 0)
         env.step(torch.randint(0, 5, (env.B, env.N), generator=gen))
-    assert observe_module.fused_windows(env, 1.0, goal_marker=True) is not None  # the kernel did run
+    assert observe_module.fused_windows(env, 1.0, "own") is not None  # the kernel did run
 
 
 @kernel

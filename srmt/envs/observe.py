@@ -14,17 +14,21 @@ from ..models import clib
 
 class _Windows(ctypes.Structure):  # windows.c's Windows
     _fields_ = [("N", ctypes.c_int64), ("W", ctypes.c_int64), ("cells", ctypes.c_int64),
-                ("obstacle", ctypes.c_float), ("goal_marker", ctypes.c_int)]  # fmt: skip
+                ("obstacle", ctypes.c_float), ("goal_channel", ctypes.c_int)]  # fmt: skip
+
+
+GOAL_CHANNELS = {"none": 0, "own": 1, "others": 2}  # windows.c's third channel
 
 
 def _windows_library(side: int) -> ctypes.CDLL | None:
     return clib.build(Path(__file__).with_name("windows.c"), ("windows_parts",), side=side)
 
 
-def fused_windows(env, obstacle: float, goal_marker: bool) -> torch.Tensor | None:
+def fused_windows(env, obstacle: float, goal_channel: str, path: bool = False) -> torch.Tensor | None:
     """(B, N, 3, S*S) from ``windows.c``: the obstacle window (``obstacle`` where there is one, else
-    0), the board window, and zeros or, with ``goal_marker``, the one-hot of ``goal_slot``. None where
-    the kernel does not apply (not a CPU float32 batch, no C compiler): callers then use PyTorch."""
+    0) plus, with ``path``, ``path_marker``; the board window; and the ``goal_channel``: zeros
+    ("none"), ``goal_marker`` ("own") or ``other_goals_marker`` ("others"). None where the kernel
+    does not apply (not a CPU float32 batch, no C compiler): callers then use PyTorch."""
     if env.device.type != "cpu" or env.planes.dtype != torch.float32:
         return None
     S = 2 * env.r + 1
@@ -32,10 +36,12 @@ def fused_windows(env, obstacle: float, goal_marker: bool) -> torch.Tensor | Non
     if lib is None:
         return None
     pos, goal = env.pos.contiguous(), env.goal.contiguous()
+    fields = env.paths.next.contiguous() if path else None
+    exists = env.exists.contiguous().view(torch.uint8)
     out = torch.empty(env.B, env.N, 3, S * S)
-    ctx = _Windows(env.N, env.W, env.cells, obstacle, int(goal_marker))
-    clib.run(lib.windows_parts, ctx, clib.split(env.B), [clib.ptr(env.planes), clib.ptr(pos), clib.ptr(goal),
-                                                          clib.ptr(out)])  # fmt: skip
+    ctx = _Windows(env.N, env.W, env.cells, obstacle, GOAL_CHANNELS[goal_channel])
+    args = [clib.ptr(t) for t in (env.planes, pos, goal, out, fields, exists)]
+    clib.run(lib.windows_parts, ctx, clib.split(env.B), args)
     return out
 
 
@@ -82,7 +88,7 @@ def goal_marker(env) -> torch.Tensor:
 def pogema_observation(env) -> torch.Tensor:
     """POGEMA's default observation: obstacles, agents (POGEMA's board), own goal marker."""
     B, N, S = env.B, env.N, 2 * env.r + 1
-    fused = fused_windows(env, 1.0, goal_marker=True)
+    fused = fused_windows(env, 1.0, "own")
     if fused is not None:
         return fused.view(B, N, 3, S, S)
     # All three channels in one row selection written straight into the output: obstacle rows,
@@ -130,10 +136,8 @@ def srmt_observation(env) -> torch.Tensor:
        path's end).
     """
     S = 2 * env.r + 1
-    fused = fused_windows(env, -1.0, goal_marker=False)  # (B, N, 3, S*S): -obstacles, board, zeros
+    fused = fused_windows(env, -1.0, "others", path=True)
     if fused is not None:
-        fused[:, :, 0] += path_marker(env)
-        fused[:, :, 2] = other_goals_marker(env)
         return fused.view(env.B, env.N, 3, S, S)
     obs = torch.stack(
         [
