@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import ctypes
+import functools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,6 +21,7 @@ class _Windows(ctypes.Structure):  # windows.c's Windows
 GOAL_CHANNELS = {"none": 0, "own": 1, "others": 2}  # windows.c's third channel
 
 
+@functools.cache  # the build's own cache costs ~10 us a lookup, once per engine step
 def _windows_library(side: int) -> ctypes.CDLL | None:
     return clib.build(Path(__file__).with_name("windows.c"), ("windows_parts",), side=side)
 
