@@ -217,8 +217,10 @@ def run_train_bench(
     as_json: bool = False,
     load: int = 0,
     cores: tuple[str, ...] | None = None,
+    threads: int = 0,
 ) -> list[dict]:
-    """End-to-end training agent-steps per second (rollout + update) of every core on a preset."""
+    """End-to-end training agent-steps per second (rollout + update) of every core on a preset, with
+    ``threads`` as the trainer's thread setting (0: adapt to the load)."""
     import tempfile
     from dataclasses import replace
 
@@ -229,7 +231,8 @@ def run_train_bench(
     results = []
     for core in cores or tuple(CORES):
         base = preset(preset_name)
-        cfg = replace(base, device=device, eval_every=0, model=replace(base.model, core=core))
+        # the trainer sets its own thread count: it must get the bench's
+        cfg = replace(base, device=device, eval_every=0, threads=threads, model=replace(base.model, core=core))
         with tempfile.TemporaryDirectory() as tmp:
             trainer = Trainer(cfg, tmp, progress=False)
             for _ in range(2):

@@ -17,6 +17,8 @@ def _bench(args: argparse.Namespace) -> int:
     kwargs = dict(seconds=args.seconds, device=args.device, as_json=args.json, load=args.load)
     if args.what != "env":
         kwargs["cores"] = _cores(args.cores)
+    if args.what == "train":
+        kwargs["threads"] = args.threads
     with busy_load(args.load):
         set_threads(args.threads)  # after the load started, so an adaptive count sees it
         run(**kwargs)

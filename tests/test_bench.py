@@ -25,3 +25,19 @@ def test_calls_per_second_reports_the_best_window(monkeypatch):
     assert bench.calls_per_second(fn, 3.0, warmup=0, windows=3) == 16.0  # windows of 8, 16 and 16 calls
     now[0], durations = 0.0, itertools.repeat(5.0)  # a call longer than a window still counts once
     assert bench.calls_per_second(fn, 3.0, warmup=1, windows=3) == 0.2
+
+
+def test_train_bench_keeps_the_thread_count_it_is_given(capsys):
+    import json
+
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        # 3 threads: never what the adaptive count picks on a machine of fewer cores, so a trainer that
+        # replaced the bench's setting with its own would show here
+        bench.run_train_bench(seconds=0.05, preset_name="smoke", as_json=True, cores=("gru",), threads=3)
+        header = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert header["torch_threads"] == 3 and header["results"][0]["train_agent_steps_per_s"] > 0
+    finally:
+        torch.set_num_threads(before)
