@@ -1,10 +1,11 @@
 """CPU threads that hold up when other processes compete for the cores.
 
-Measured on a 2-core machine (``srmt bench train --cores srmt``, agent-steps/s): idle, 2 threads
-38k, 1 thread 28k; with one busy process beside it, 2 threads 14k (the OpenMP team waits for a
-thread that the other process has descheduled), 1 thread 28k. A passive OpenMP wait policy does not
-help: idle 2 threads fall to 20k, because every one of the many small ops then wakes a sleeping
-thread. So the right thread count depends on what else runs, and that changes during a run.
+Measured on a 2-core machine (``srmt bench train --cores srmt``, agent-steps/s, 2026-12-18): idle,
+2 threads 58.8k, 1 thread 39.2k; with one busy process beside it, 2 threads 19.5k (the OpenMP team
+waits for a thread that the other process has descheduled), 1 thread 37.5k. A passive OpenMP wait
+policy does not help: idle 2 threads fall to 47.2k, because every one of the many small ops then
+wakes a sleeping thread. So the right thread count depends on what else runs, and that changes
+during a run (adaptive: 60.3k idle, 41.1k beside the busy process).
 
 ``threads=0`` (the default everywhere) therefore adapts: every couple of seconds it reads how many
 cores the *other* processes kept busy (``/proc/stat`` minus this process's own CPU time) and uses
