@@ -32,12 +32,15 @@ def test_train_bench_keeps_the_thread_count_it_is_given(capsys):
 
     import torch
 
+    from srmt.threads import cpu_count
+
     before = torch.get_num_threads()
+    # one thread more than the cores: never what the adaptive count picks, so a trainer that replaced
+    # the bench's setting with its own would show here
+    wanted = cpu_count() + 1
     try:
-        # 3 threads: never what the adaptive count picks on a machine of fewer cores, so a trainer that
-        # replaced the bench's setting with its own would show here
-        bench.run_train_bench(seconds=0.05, preset_name="smoke", as_json=True, cores=("gru",), threads=3)
+        bench.run_train_bench(seconds=0.05, preset_name="smoke", as_json=True, cores=("gru",), threads=wanted)
         header = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-        assert header["torch_threads"] == 3 and header["results"][0]["train_agent_steps_per_s"] > 0
+        assert header["torch_threads"] == wanted and header["results"][0]["train_agent_steps_per_s"] > 0
     finally:
         torch.set_num_threads(before)
