@@ -6,9 +6,10 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:  # torch loads where a checkpoint is read or written, not where one is only named
+    import torch
 
 FORMAT = "srmt-checkpoint"
 VERSION = 1
@@ -42,10 +43,30 @@ def save_checkpoint(directory: Path, update: int, payload: dict[str, Any], keep:
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / name if name else checkpoint_path(directory, update)
     tmp = path.with_suffix(".tmp")
+    import torch
+
     torch.save({"format": FORMAT, "version": VERSION, **payload}, tmp)
     os.replace(tmp, path)
     for old in list_checkpoints(directory)[:-keep] if keep > 0 else []:
         old.unlink(missing_ok=True)
+    return path
+
+
+# What acting and shipping need of a checkpoint: the config, the weights, the counters and the
+# training-map score the sweep picks the best seed by. The optimiser and random states are for resuming
+# only (two thirds of a MAMBA checkpoint).
+POLICY_KEYS = ("config", "model", "update", "agent_steps", "best_score", "solved_streak")
+
+
+def save_policy(checkpoint: dict[str, Any], path: Path) -> Path:
+    """Writes the acting part of ``checkpoint`` (``POLICY_KEYS``) to ``path``, atomically."""
+    import torch
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": FORMAT, "version": VERSION, **{k: checkpoint[k] for k in POLICY_KEYS if k in checkpoint}},
+               tmp)  # fmt: skip
+    os.replace(tmp, path)
     return path
 
 
@@ -80,6 +101,11 @@ def resolve_checkpoint(path: str | Path) -> Path:
     if p.is_dir():
         found = list_checkpoints(p / "checkpoints") or list_checkpoints(p)
         if not found:
+            others = sorted(p.glob("*.pt"))
+            if others:  # a folder of policies, such as the shipped checkpoints/: which one is meant?
+                raise CheckpointError(f"checkpoint: {p} is not a run folder (no ckpt_<update>.pt in it or in its "
+                                      f"checkpoints/) but holds {len(others)} .pt files; name the ones to use, "
+                                      f"e.g. {others[0]}")  # fmt: skip
             raise CheckpointError(f"checkpoint: no checkpoint files in {p}")
         return found[-1]
     if not p.exists():
@@ -98,6 +124,8 @@ def _reason(err: Exception) -> str:
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
+    import torch
+
     p = resolve_checkpoint(path)
     try:
         data = torch.load(p, map_location=device, weights_only=True)

@@ -6,15 +6,22 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import __version__
+from .parsing import count, parse_list
+
 
 def _bench(args: argparse.Namespace) -> int:
     from . import bench
+    from .ppo.trainer import resolve_device
     from .threads import busy_load, set_threads
 
     if args.load < 0:
         raise ValueError(f"load: expected 0 or more busy processes, got {args.load}")
+    device = str(resolve_device(args.device))  # cuda on a CPU build: a clear error before any work
     run = {"env": bench.run_env_bench, "models": bench.run_model_bench, "train": bench.run_train_bench}[args.what]
-    kwargs = dict(seconds=args.seconds, device=args.device, as_json=args.json, load=args.load)
+    kwargs = dict(seconds=args.seconds, device=device, as_json=args.json, load=args.load)
+    if args.what == "env" and args.cores is not None:
+        raise ValueError("cores: bench env measures the engine alone; --cores is for bench models and train")
     if args.what != "env":
         kwargs["cores"] = _cores(args.cores)
     if args.what == "train":
@@ -26,13 +33,9 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _cores(text: str | None) -> tuple[str, ...]:
-    from .models import CORES
+    from .models.cores import CORES
 
-    cores = tuple(c for c in (text or ",".join(CORES)).split(",") if c)
-    unknown = [c for c in cores if c not in CORES]
-    if unknown or not cores:
-        raise ValueError(f"cores: unknown {', '.join(unknown) or '(none given)'}; valid: {', '.join(CORES)}")
-    return cores
+    return tuple(parse_list(text, "cores", valid=CORES)) if text is not None else tuple(CORES)
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -41,10 +44,10 @@ def _models(args: argparse.Namespace) -> int:
     from .models.config import MODEL_SIZES, model_size
     from .models.policy import parameter_count
 
-    print(f"{'core':<10}" + "".join(f"{size:>14}" for size in MODEL_SIZES))
+    print(f"{'core':<10}" + "".join(f"{size:>18}" for size in MODEL_SIZES))
     for core in CORES:
         counts = [parameter_count(ActorCritic(model_size(size, core=core))) for size in MODEL_SIZES]
-        print(f"{core:<10}" + "".join(f"{c:>14,}" for c in counts))
+        print(f"{core:<10}" + "".join(f"{c:>18,}" for c in counts))
     return 0
 
 
@@ -58,12 +61,13 @@ def _train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.resume and args.force:
         raise ValueError("train: --resume continues the run in --out and --force replaces it; give one of them")
-    if args.resume and not args.print_config:
-        from .runfolder import prepare_run_folder
+    from .runfolder import check_run_folder
 
-        base = TrainConfig.from_dict(json.loads(prepare_run_folder(out, resume=True, force=False)["config"]))
-    elif args.resume:
-        base = TrainConfig.from_dict(json.loads(load_newest_good(out / "checkpoints")["config"]))
+    saved = None
+    if args.resume:
+        check_run_folder(out, resume=True, force=False)
+        saved = load_newest_good(out / "checkpoints")
+        base = TrainConfig.from_dict(json.loads(saved["config"]))
     else:
         base = preset(args.preset)
     cfg = config_from_args(base, args)
@@ -71,10 +75,14 @@ def _train(args: argparse.Namespace) -> int:
     if args.print_config:
         print(cfg.to_json())
         return 0
+    done = saved is not None and finished_run(saved, cfg)
+    if done:  # nothing to train: say so, and leave the run folder (logs included) as it is
+        print(f"srmt train: the run in {out} is finished ({done}); nothing to do. Give --total-steps "
+              "above that to train it further.", file=sys.stderr)  # fmt: skip
+        return 0
     check_writable(out, "out")
-    from .runfolder import check_run_folder
-
-    check_run_folder(out, resume=args.resume, force=args.force)
+    if not args.resume:  # a resumed folder was checked before its checkpoint was read
+        check_run_folder(out, resume=False, force=args.force)
     from .distributed import from_environment
 
     main_process = from_environment().main
@@ -87,6 +95,17 @@ def _train(args: argparse.Namespace) -> int:
     if main_process:
         print(json.dumps({k: last[k] for k in keys if k in last}))
     return 0
+
+
+def finished_run(checkpoint: dict, cfg) -> str:
+    """Why the run of its newest ``checkpoint`` is finished under ``cfg``, or "" while it has work left."""
+    steps = int(checkpoint.get("agent_steps", 0))
+    if steps >= cfg.total_steps:
+        return f"{steps:,} of {cfg.total_steps:,} agent-steps"
+    streak = int(checkpoint.get("solved_streak", 0))
+    if cfg.stop_when_solved and streak >= cfg.stop_when_solved:
+        return f"stopped early at {steps:,} agent-steps: training-map CSR 1.0 in {streak} evaluations in a row"
+    return ""
 
 
 def check_writable(path: Path, what: str, is_dir: bool = True) -> None:
@@ -113,60 +132,82 @@ def _eval(args: argparse.Namespace) -> int:
 
     from . import distributed
     from .checkpoint import load_checkpoint
-    from .eval.results import make_record, write_results
+    from .eval.results import case_records, write_results
     from .eval.runner import evaluate, evaluate_in_pogema
-    from .eval.suites import parse_lengths, suite_cases
+    from .eval.suites import narrow_cases, parse_indices, parse_lengths, suite_cases
     from .ppo.trainer import resolve_device
     from .progress import progress_bar
-    from .tasks import suite_name
+    from .tasks import check_policy_fits, suite_name
     from .training import method_name, policy_from_checkpoint
 
+    if args.lengths and args.suite:
+        raise ValueError("lengths: give --lengths (custom corridors) or --suite NAME, not both")
     lengths = parse_lengths(args.lengths) if args.lengths else None
-    suite = "custom" if lengths else suite_name(args.suite)  # the benchmark's names are aliases
-    cases = suite_cases(args.suite, lengths)
-    ctx = distributed.from_environment()  # under torchrun the cases are split between the processes
-    device = resolve_device(args.device, ctx.local_rank)
-    distributed.init(ctx, device)
+    suite = "custom" if lengths else suite_name(args.suite or "bottleneck-test")  # benchmark names are aliases
+    cases = suite_cases(suite, lengths)
+    agents = parse_list(args.agents, "agents", int) if args.agents else None
+    cases = narrow_cases(cases, agents, parse_indices(args.maps, "maps") if args.maps else None)
     if not args.checkpoint and not args.scripted:
         raise ValueError("eval: give --checkpoint RUN (one or more) or --scripted NAME")
     if args.backend == "pogema" and args.scripted:
         raise ValueError("backend: scripted baselines run on the srmt backend only")
     check_writable(Path(args.out), "out", is_dir=False)  # before the episodes, not after
-    jobs = [("checkpoint", c) for c in args.checkpoint or []] + [("scripted", s) for s in args.scripted or []]
-    records = []
-    for kind, what in jobs:
-        start = time.perf_counter()
-        if kind == "checkpoint":
-            data = load_checkpoint(what, device)
-            policy, cfg = policy_from_checkpoint(data, device)
-            name = args.algorithm or method_name(cfg)
-            meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower())
-            shard = len(cases[ctx.rank :: ctx.world])
-            with progress_bar(shard, f"{name} {Path(what).name}", disable=not ctx.main) as bar:
-                if args.backend == "pogema":
+    ctx = distributed.from_environment()  # under torchrun the cases are split between the processes
+    device = resolve_device(args.device, ctx.local_rank)
+    distributed.init(ctx, device)
+    # Every checkpoint is read and checked against the suite before the first episode.
+    jobs = []
+    for what in args.checkpoint or []:
+        data = load_checkpoint(what, device)
+        policy, cfg = policy_from_checkpoint(data, device)
+        check_policy_fits(cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}")
+        meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower())
+        jobs.append((what, args.algorithm or method_name(cfg), policy, meta))
+    names = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}
+    jobs += [(what, names.get(what, what), None, {}) for what in args.scripted or []]
+    records: list[dict] = []
+    fields = dict(suite=suite, greedy=args.greedy, backend=args.backend)
+
+    # The finished episodes of the job that runs (index -> metrics), kept with the finished jobs' records
+    # if the evaluation is interrupted.
+    done: dict[int, dict] = {}
+    name, meta = "", {}
+    try:
+        for what, name, policy, meta in jobs:
+            start = time.perf_counter()
+            done = {}
+            keep = None if ctx.active else done.__setitem__
+            total = len(cases[ctx.rank :: ctx.world])
+            with progress_bar(total, f"{name} {Path(what).name}", disable=not ctx.main) as bar:
+                if policy is None:
+                    run = functools.partial(evaluate, scripted=what, torch_seed=args.torch_seed, device=device,
+                                            progress=bar, finished=keep)  # fmt: skip
+                elif args.backend == "pogema":
                     run = functools.partial(evaluate_in_pogema, policy=policy, greedy=args.greedy,
-                                            torch_seed=args.torch_seed, progress=bar)  # fmt: skip
+                                            torch_seed=args.torch_seed, progress=bar, finished=keep)  # fmt: skip
                 else:
                     run = functools.partial(evaluate, policy=policy, greedy=args.greedy, torch_seed=args.torch_seed,
-                                            device=device, progress=bar)  # fmt: skip
+                                            device=device, progress=bar, finished=keep)  # fmt: skip
                 results = distributed.map_sharded(run, cases, ctx)
-        else:
-            name, meta = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}.get(what, what), {}
-            with progress_bar(len(cases[ctx.rank :: ctx.world]), name, disable=not ctx.main) as bar:
-                run = functools.partial(
-                    evaluate, scripted=what, torch_seed=args.torch_seed, device=device, progress=bar
-                )
-                results = distributed.map_sharded(run, cases, ctx)
-        for case, metrics in zip(cases, results):
-            records.append(make_record(metrics, case.length, case.seed, agents=case.agents, task=case.task,
-                                       algorithm=name, suite=suite,
-                                       greedy=args.greedy, backend=args.backend, **meta))  # fmt: skip
-        took = time.perf_counter() - start
-        shown = [k for k in ("CSR", "ISR", "avg_throughput") if all(k in r for r in results)]
-        means = "  ".join(f"{k} {sum(r[k] for r in results) / len(results):.3f}" for k in shown)
-        summary = f"{len(cases)} episodes in {took:.1f} s  {means}"
-        if ctx.main:
-            print(f"{name:<14} {what}: {summary}", file=sys.stderr)
+            records += case_records(cases, results, algorithm=name, **fields, **meta)
+            done = {}
+            took = time.perf_counter() - start
+            shown = [k for k in ("CSR", "ISR", "avg_throughput") if all(k in r for r in results)]
+            means = "  ".join(f"{k} {sum(r[k] for r in results) / len(results):.3f}" for k in shown)
+            if ctx.main:
+                print(f"{name:<14} {what}: {len(cases)} episodes in {took:.1f} s  {means}", file=sys.stderr)
+    except KeyboardInterrupt:
+        ids = sorted(done)
+        partial = records + case_records(
+            [cases[i] for i in ids], [done[i] for i in ids], algorithm=name, **fields, **meta
+        )
+        if partial and ctx.main:
+            out = Path(args.out)  # r.json or r.json.gz -> r.partial.json
+            kept = out.with_name(out.name.removesuffix(".gz").removesuffix(".json") + ".partial.json")
+            write_results(partial, kept)
+            print(f"srmt: interrupted; the {len(partial)} finished episodes are in {kept} ({args.out} is "
+                  "untouched)", file=sys.stderr)  # fmt: skip
+        raise
     if not ctx.main:  # rank 0 writes the one records file
         return 0
     json_path, csv_path = write_results(records, args.out)
@@ -177,12 +218,13 @@ def _eval(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from .eval.results import markdown_report
 
-    compare = tuple(args.compare.split(",")) if args.compare else None
+    compare = tuple(parse_list(args.compare, "compare")) if args.compare is not None else None
     if compare is not None and len(compare) != 2:
         raise ValueError(f"compare: expected two method names like SRMT,RMT, got {args.compare!r}")
     if args.out:
         check_writable(Path(args.out), "out", is_dir=False)
-    text = markdown_report(_records(args), compare, args.metric)
+    metrics = ",".join(parse_list(args.metric, "metric"))
+    text = markdown_report(_records(args), compare, metrics)
     if args.out:
         Path(args.out).write_text(text)
     print(text)
@@ -215,6 +257,22 @@ def _curves(args: argparse.Namespace) -> int:
             raise ValueError(f"summaries: {name} is not a sweep run summary (summary/<run>.json)")
         if not args.regime or summary.get("regime") == args.regime:
             summaries.append(summary)
+    if args.regime and not summaries:
+        raise ValueError(f"regime: no summary of regime {args.regime!r} among the {len(args.summaries)} given")
+    # Runs that cannot be drawn are named, not dropped in silence.
+    no_curve = [s.get("name", s["algorithm"]) for s in summaries if not s.get("train_map_curve")]
+    no_metric = [
+        s.get("name", s["algorithm"])
+        for s in summaries
+        if s.get("train_map_curve") and not s["train_map_curve"].get(args.metric)
+    ]
+    if no_curve:
+        print(f"srmt curves: left out {len(no_curve)} of {len(summaries)} runs whose summary holds no curve (summaries "
+              f"written before sweeps kept one, or runs that never evaluated): {', '.join(no_curve)}",
+              file=sys.stderr)  # fmt: skip
+    if no_metric:
+        print(f"srmt curves: left out {len(no_metric)} of {len(summaries)} runs whose curve has no {args.metric} "
+              f"(not logged by that run): {', '.join(no_metric)}", file=sys.stderr)  # fmt: skip
     for path in learning_curves(summaries, args.out, args.metric):
         print(path)
     return 0
@@ -253,22 +311,22 @@ def _render(args: argparse.Namespace) -> int:
     if Path(args.out).suffix not in (".svg", ".gif"):
         raise ValueError(f"out: {args.out} must end in .svg or .gif")
     check_writable(Path(args.out), "out", is_dir=False)
+    from .tasks import MAP_SETS, check_policy_fits
+
+    map_text = _read_map(args.map) if args.map else None
+    suite = suite_name(args.suite) if args.suite else None
     policy, name = None, args.scripted
     if args.checkpoint:
         from .training import method_name
 
         policy, cfg = _policy_of(args.checkpoint)
+        task = MAP_SETS[suite].task if suite else ("crowd" if args.agents > 2 else "bottleneck")  # a --map too
+        check_policy_fits(cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}")
         name = method_name(cfg)
-    map_text = None
-    if args.map:
-        try:
-            map_text = Path(args.map).read_text()
-        except FileNotFoundError:
-            raise ValueError(f"map: {args.map} does not exist") from None
     with progress_bar(0, "render", unit="step") as bar:
         ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
                             map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar,
-                            agents=args.agents, suite=suite_name(args.suite) if args.suite else None)  # fmt: skip
+                            agents=args.agents, suite=suite)  # fmt: skip
     task = f"crowd N={args.agents}" if args.agents > 2 else "bottleneck"
     where = args.map or f"{task} L={args.length} seed={args.seed}"
     if args.suite:
@@ -283,16 +341,38 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_MEMORY_SEEDS = 1000  # analyze-memory holds every pair's distances of every step in memory
+
+
+def _read_map(path: str) -> str:
+    """A POGEMA ASCII map file's text, with a one-line error naming the file."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"map: {path} does not exist") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"map: {path} is not a text map (byte {err.object[err.start]:#04x} at offset {err.start} "
+                         "is not UTF-8); maps use . # and letters") from None  # fmt: skip
+    except IsADirectoryError:
+        raise ValueError(f"map: {path} is a folder, expected a map file") from None
+
+
 def _analyze_memory(args: argparse.Namespace) -> int:
     from .eval.suites import parse_lengths
     from .progress import progress_bar
+    from .tasks.crowd import check_crowd
     from .viz.memory import analyze_memory
 
     lengths = parse_lengths(args.lengths)
-    if args.seeds < 1:
-        raise ValueError(f"seeds: must be at least 1, got {args.seeds}")
+    if not 1 <= args.seeds <= MAX_MEMORY_SEEDS:  # every agent pair's memories of every step are kept
+        raise ValueError(f"seeds: from 1 to {MAX_MEMORY_SEEDS:,} per length, got {args.seeds:,}")
+    check_crowd(lengths[0], args.agents)  # before the policy loads, not inside the first episode
     check_writable(Path(args.out), "out")
     policy, cfg = _policy_of(args.checkpoint)
+    from .tasks import check_policy_fits
+
+    task = "crowd" if args.agents > 2 else "bottleneck"
+    check_policy_fits(cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}")
     with progress_bar(len(lengths) * args.seeds, "analyze-memory") as bar:
         summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds), agents=args.agents,
                                  title=cfg.model.core.upper(), progress=bar)  # fmt: skip
@@ -312,11 +392,13 @@ def _quickstart(args: argparse.Namespace) -> int:
 
     from .eval.suites import parse_lengths
     from .quickstart import quickstart
+    from .tasks import QUICK_LENGTHS
 
     check_writable(Path(args.out), "out")
     start = time.perf_counter()
-    cores = tuple(args.cores.split(","))
-    table = quickstart(args.out, steps=args.steps, cores=cores, lengths=tuple(parse_lengths(args.lengths)),
+    cores = _cores(args.cores)
+    lengths = tuple(parse_lengths(args.lengths)) if args.lengths else QUICK_LENGTHS
+    table = quickstart(args.out, steps=args.steps, cores=cores, lengths=lengths,
                        seed=args.seed, eval_every=args.eval_every)  # fmt: skip
     print(table)
     print(f"quickstart: done in {time.perf_counter() - start:.0f} s; everything is in {args.out}/", file=sys.stderr)
@@ -324,25 +406,26 @@ def _quickstart(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .sweep import REGIMES, TOTAL_STEPS, estimate, grid, regime_config, run_sweep, ship_best, write_progress
-
-    def items(text: str, what: str, valid=None, cast=str):
-        try:
-            values = [cast(v) for v in text.split(",") if v.strip()]
-        except ValueError:
-            raise ValueError(f"{what}: expected a comma-separated list, got {text!r}") from None
-        bad = [v for v in values if valid is not None and v not in valid]
-        if bad or not values:
-            raise ValueError(f"{what}: unknown {', '.join(map(str, bad)) or '(none given)'}; valid: {', '.join(valid)}")
-        return values
-
     from .config import ALGOS, REWARD_NAMES
+    from .progress import duration
+    from .sweep import (
+        REGIMES,
+        TOTAL_STEPS,
+        estimate,
+        finished,
+        grid,
+        regime_config,
+        run_sweep,
+        ship_best,
+        write_progress,
+    )
 
-    algos = items(args.algos, "algos", ALGOS)
-    cores = (list(_cores(args.cores)) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
-    rewards = items(args.rewards, "rewards", (*REWARD_NAMES, "follower"))  # follower: the lifelong regime's
-    seeds = items(args.seeds, "seeds", None, int)
-    regimes = items(args.regimes, "regimes", REGIMES)
+    algos = parse_list(args.algos, "algos", valid=ALGOS)
+    ppo_cores = _cores(args.cores)  # checked even when no PPO run uses them: a typo should not pass unseen
+    cores = (list(ppo_cores) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
+    rewards = parse_list(args.rewards, "rewards", valid=(*REWARD_NAMES, "follower"))  # follower: lifelong's
+    seeds = parse_list(args.seeds, "seeds", int)
+    regimes = parse_list(args.regimes, "regimes", valid=REGIMES)
     if args.jobs < 1:
         raise ValueError(f"jobs: must be at least 1, got {args.jobs}")
     if args.threads is not None and args.threads < 0:
@@ -354,20 +437,34 @@ def _sweep(args: argparse.Namespace) -> int:
     for spec in specs:
         regime_config(spec, total).validate()
     out, work = Path(args.out), Path(args.work or Path("runs") / "sweeps" / Path(args.out).name)
-    if args.dry_run:
-        for i, spec in enumerate(specs, 1):
-            print(f"{i:>3}  {spec.name}")
-        est = estimate(specs, args.jobs, total)
+    if not args.park_every >= 0:
+        raise ValueError(f"park-every: must be 0 (never) or more seconds, got {args.park_every}")
+
+    def tell_duration(runs) -> None:
+        # Measuring takes a few seconds per configuration: say so first, so the wait is not silent.
+        kinds = len({(s.regime, s.core) for s in runs})
+        print(f"measuring the training speed of {kinds} configuration(s), about {4 * kinds} s ...", flush=True)
+        est = estimate(runs, args.jobs, total)
         speeds = ", ".join(f"{k} {v:,}/s" for k, v in est["speeds"].items())
         steps = f"{total or TOTAL_STEPS:,}"
-        print(f"{len(specs)} runs of up to {steps} agent-steps, {args.jobs} at a time; training speeds: {speeds}")
-        print(f"estimated total: {est['hours']:.1f} h if no run stops early (the early-stopping rule shortens it)")
+        print(f"{len(runs)} runs of up to {steps} agent-steps, {args.jobs} at a time; training speeds: {speeds}")
+        print(
+            f"estimated total: {duration(est['hours'] * 3600)} if no run stops early (the early-stopping rule "
+            "shortens it); Ctrl-C stops every run with a checkpoint, the same command continues",
+            flush=True,
+        )
+
+    if args.dry_run:
+        for i, spec in enumerate(specs, 1):
+            print(f"{i:>3}  {spec.name}", flush=True)
+        tell_duration(specs)
         return 0
     check_writable(out, "out")
     check_writable(work, "work")
+    todo = [s for s in specs if finished(out, s) is None]
+    if todo:
+        tell_duration(todo)
     write_progress(out, specs)
-    if not args.park_every > 0:
-        raise ValueError(f"park-every: must be more than 0 seconds, got {args.park_every}")
     failed = run_sweep(specs, out, work, args.jobs, total, args.park_every, args.threads)
     if args.ship and failed == 0:
         for path in ship_best(specs, out, work, Path(args.ship)):
@@ -378,10 +475,18 @@ def _sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's one-line errors (``srmt: error: ...``) instead of usage and message."""
+
+    def error(self, message: str):
+        self.exit(2, f"srmt: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .tasks import SUITE_ALIASES
 
-    parser = argparse.ArgumentParser(prog="srmt", description=__doc__)
+    parser = _Parser(prog="srmt", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"srmt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
     bench.add_argument("what", choices=["env", "models", "train"], help="what to benchmark")
@@ -393,12 +498,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--cores", help="models and train: cores to measure, comma-separated (default: all)")
     bench.set_defaults(func=_bench)
     from .config import PRESETS, add_config_flags
-    from .tasks import QUICK_LENGTHS
 
     train = sub.add_parser(
         "train",
-        help="train a policy with PPO",
-        description="Train with PPO. Every field of the config is a flag; the preset gives the defaults "
+        help="train a policy (PPO with any core, QPLEX or MAMBA: --algo)",
+        description="Train a policy with PPO (any core), QPLEX or MAMBA (--algo). Every field of the config is a "
+        "flag; the preset gives the defaults "
         "(see them with --preset NAME --print-config).",
     )
     train.add_argument("--preset", default="bottleneck-sparse", choices=list(PRESETS), metavar="NAME",
@@ -417,17 +522,21 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["path_following", "pibt", "random"],
         help="scripted baselines (pibt: the congestion-aware planner PIBT, see srmt/scripted.py)",
     )
-    ev.add_argument("--suite", default="bottleneck-test",
-                    help="bottleneck-test | bottleneck-train | bottleneck-quick | crowd-test | crowd-train | "
-                    "lifelong-mazes | lifelong-random | lifelong-warehouse (or the benchmark's names "
-                    "validation-mazes, validation-random, wfi_warehouse)")  # fmt: skip
-    ev.add_argument("--lengths", help="custom corridor lengths, e.g. 5,100,1000 (test seeds 0-9, limit 2L+100)")
+    ev.add_argument("--suite", help="bottleneck-test (the default) | bottleneck-train | bottleneck-quick | "
+                    "crowd-test | crowd-train | lifelong-mazes | lifelong-random | lifelong-warehouse (or the "
+                    "benchmark's names validation-mazes, validation-random, wfi_warehouse)")  # fmt: skip
+    ev.add_argument("--lengths", help="custom corridor lengths instead of a suite, e.g. 5,100,1000 (test seeds 0-9, "
+                    "limit 2L+100)")  # fmt: skip
+    ev.add_argument("--agents", help="only the episodes with these numbers of agents, e.g. 64 or 8,16")
+    ev.add_argument("--maps", help="only these maps, e.g. 0-15 or 3,7 (lifelong: the validation map, warehouse: the "
+                    "instance; Bottleneck: the test seed)")  # fmt: skip
     ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
     ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")
     ev.add_argument("--backend", choices=["srmt", "pogema"], default="srmt", help="engine that runs the episodes")
     ev.add_argument("--algorithm", help="name for the records (default: the core's name)")
     ev.add_argument("--device", default="cpu")
-    ev.add_argument("--out", default="results.json", help="records (JSON list) and a CSV beside it")
+    ev.add_argument("--out", default="results.json", help="records (JSON list) and a CSV beside it; Ctrl-C keeps the "
+                    "finished episodes in OUT's .partial.json")  # fmt: skip
     ev.set_defaults(func=_eval)
     rep = sub.add_parser("report", help="Markdown table with 95%% intervals, and a Wilcoxon test")
     rep.add_argument("results", nargs="+")
@@ -445,7 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
     curves = sub.add_parser("curves", help="learning curves (training-map evaluations) from sweep summaries")
     curves.add_argument("summaries", nargs="+", help="a sweep's summary/<run>.json files")
     curves.add_argument("--out", default="figures", help="folder for the figure")
-    curves.add_argument("--metric", default="CSR", help="CSR, ISR, or throughput for lifelong runs")
+    curves.add_argument("--metric", default="CSR", choices=["CSR", "ISR", "throughput", "entropy", "lr"],
+                        help="CSR, ISR, throughput (lifelong runs): training-map evaluations; entropy, lr: from "
+                        "training")  # fmt: skip
     plot.set_defaults(func=_plot)
     curves.add_argument("--regime", help="only the runs of this sweep regime (ours, paper, crowd)")
     curves.set_defaults(func=_curves)
@@ -474,9 +585,9 @@ def build_parser() -> argparse.ArgumentParser:
     mem.set_defaults(func=_analyze_memory)
     qs = sub.add_parser("quickstart", help="train SRMT and RMT (sparse reward), evaluate, plot, animate")
     qs.add_argument("--out", default="quickstart", help="output folder")
-    qs.add_argument("--steps", type=int, default=6_000_000, help="training agent-steps per method")
+    qs.add_argument("--steps", type=count, default=6_000_000, help="training agent-steps per method")
     qs.add_argument("--cores", default="srmt,rmt", help="methods to train, comma-separated")
-    qs.add_argument("--lengths", default=",".join(map(str, QUICK_LENGTHS)), help="test corridor lengths")
+    qs.add_argument("--lengths", help="test corridor lengths (default: those of the bottleneck-quick suite)")
     qs.add_argument("--seed", type=int, default=1)
     qs.add_argument("--eval-every", type=int, default=100, help="updates between evaluations on the training maps")
     qs.set_defaults(func=_quickstart)
@@ -502,13 +613,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--jobs", type=int, default=2, help="runs at a time (threads are split between them)")
     sw.add_argument("--threads", type=int, help="intra-op threads per run (default: the cores split between the "
                     "jobs; 0: adapt to the load, for a sweep beside other work)")  # fmt: skip
-    sw.add_argument("--total-steps", type=int, help="agent-steps per run (default 20,000,000, the paper's)")
+    sw.add_argument("--total-steps", type=count, help="agent-steps per run, e.g. 2e7 (default 20,000,000, the paper's)")
     sw.add_argument("--out", default="sweeps/fig2", help="records, summaries and progress.md (commit these)")
     sw.add_argument("--work", help="run folders (default runs/sweeps/<name of --out>)")
     sw.add_argument("--dry-run", action="store_true", help="print the grid and an estimated time, run nothing")
     sw.add_argument("--park-every", type=float, default=PARK_EVERY_S, metavar="SECONDS",
-                    help="how often the running runs' newest checkpoints are copied into OUT/inflight (commit "
-                    "it: a sweep continued on another machine resumes them from there)")  # fmt: skip
+                    help="how often the running runs' newest checkpoints are copied into OUT/inflight (default "
+                    "30 min; commit it only for a sweep to continue on another machine, which resumes them from "
+                    "there; 0: never, the run folders in --work resume them here)")  # fmt: skip
     sw.add_argument(
         "--ship",
         metavar="DIR",

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from .mamba.config import MambaConfig
-from .models.config import ModelConfig
+from .models.config import MODEL_SIZES, ModelConfig
+from .parsing import count
 from .qplex.config import QplexConfig
 
 
@@ -136,17 +137,17 @@ class TrainConfig:
 
 
 def _paper(reward: str) -> TrainConfig:
-    # The paper's hyper-parameters (SPEC section 6). Its minibatch of 16384 samples of 8-step rollouts
+    # The paper's hyper-parameters (its Table 1). Its minibatch of 16384 samples of 8-step rollouts
     # is 1024 environments x 2 agents x 8 steps here.
     return TrainConfig(reward=reward, num_envs=1024)
 
 
 def _fast(reward: str) -> TrainConfig:
-    # What trains the Bottleneck fastest on a CPU, measured on seed 1 (notes of issue 5 and
-    # docs/design.md): half the paper's batch in four minibatches (so PPO's clip acts on three of
-    # them), lr 1e-3 with the KL-adaptive schedule capped at 3e-3, raw (not normalised) advantages and
-    # a small entropy bonus. Normalised advantages turn the many signal-free batches of the sparse
-    # reward into unit-size noise that walks the policy away; raw advantages keep those steps small.
+    # What trains the Bottleneck fastest on a CPU, measured on seed 1 (docs/design.md): half the paper's
+    # batch in four minibatches (so PPO's clip acts on three of them), lr 1e-3 with the KL-adaptive
+    # schedule capped at 3e-3, raw (not normalised) advantages and a small entropy bonus. Normalised
+    # advantages turn the many signal-free batches of the sparse reward into unit-size noise that walks
+    # the policy away; raw advantages keep those steps small.
     return TrainConfig(
         reward=reward,
         num_envs=512,
@@ -166,22 +167,21 @@ PRESETS: dict[str, TrainConfig] = {}
 for _r in REWARD_NAMES:
     PRESETS[f"bottleneck-{_r}"] = _fast(_r)
     PRESETS[f"bottleneck-{_r}-paper"] = _paper(_r)
-for _r in ("sparse", "directional", "moving_negative"):
+for _r in REWARD_NAMES:
     # Crowds: the same recipe on the mixed 2/4/6/8-agent corridors; their periodic evaluation plays
     # 16 lengths x 4 crowd sizes x 2 seeds.
     PRESETS[f"crowd-{_r}"] = replace(_fast(_r), task="crowd", eval_seeds=2)
 # Lifelong MAPF on the benchmark's training maps. "-small" is a first CPU-sized setting (not tuned):
 # the Bottleneck model widened to 64 at radius 5, 16 environments x 64 agents. "-authors" is the
-# authors' lifelong size (SPEC 9: 64 filters x 8 blocks, core 512, 8 heads), for a GPU.
+# authors' lifelong size (64 filters x 8 blocks, core 512, 8 heads, as the paper's appendix gives it),
+# for a GPU.
 PRESETS["lifelong-mazes-small"] = TrainConfig(
     task="lifelong-mazes", reward="follower", num_envs=16, episode_steps=512, lr=3e-4, lr_max=1e-3, minibatches=4,
-    normalize_advantages=False, entropy_coef=0.002, eval_every=50, eval_seeds=1,
-    model=ModelConfig(obs_radius=5, encoder_filters=16, hidden=64, heads=4, gru_hidden=64),
+    normalize_advantages=False, entropy_coef=0.002, eval_every=50, eval_seeds=1, model=MODEL_SIZES["lifelong"],
 )  # fmt: skip
 PRESETS["lifelong-mazes-authors"] = replace(
-    PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000,
-    model=ModelConfig(obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512),
-)  # fmt: skip
+    PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000, model=MODEL_SIZES["lifelong-authors"]
+)
 
 
 def _qplex(reward: str) -> TrainConfig:
@@ -300,7 +300,8 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
         if isinstance(default, bool):
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=text)
         else:
-            parser.add_argument(flag, dest=f.name, type=type(default), default=None, metavar=type(default).__name__,
+            kind = count if type(default) is int else type(default)  # counts as the docs write them: 2e7
+            parser.add_argument(flag, dest=f.name, type=kind, default=None, metavar=type(default).__name__,
                                 help=text)  # fmt: skip
 
 

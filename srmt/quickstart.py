@@ -12,7 +12,7 @@ from pathlib import Path
 from .checkpoint import load_checkpoint
 from .config import preset
 from .eval.plots import generalisation
-from .eval.results import make_record, markdown_report, write_results
+from .eval.results import case_records, markdown_report, write_results
 from .eval.runner import evaluate
 from .eval.suites import suite_cases
 from .ppo.trainer import Trainer
@@ -54,9 +54,8 @@ def quickstart(
         policy, _ = policy_from_checkpoint(data)
         trained = time.perf_counter() - start
         results = evaluate(cases, policy, greedy=False)
-        for case, metrics in zip(cases, results):
-            records.append(make_record(metrics, case.length, case.seed, algorithm=core.upper(), suite="custom",
-                                       reward=reward, train_seed=seed, checkpoint=data["path"]))  # fmt: skip
+        records += case_records(cases, results, algorithm=core.upper(), suite="custom", reward=reward, train_seed=seed,
+                                checkpoint=data["path"])  # fmt: skip
         ep = render_episode(policy=policy, length=ANIMATION_LENGTH, seed=0)
         write_episode(ep, out / f"episode_{core}.svg", title=f"{core.upper()} on a corridor of {ANIMATION_LENGTH}")
         csr = sum(r["CSR"] for r in results) / len(results)

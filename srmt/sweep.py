@@ -4,7 +4,7 @@ suite. Re-running the same command skips finished runs and resumes killed ones; 
 ``--work`` and ``--out`` (each run is locked by the sweep that trains it; the other skips it).
 
 Layout: ``--work`` holds the run folders (checkpoints, logs: not for git); ``--out`` holds what is
-worth committing: ``records/<run>.json`` (the test-suite records of each finished run, field
+worth committing: ``records/<run>.json.gz`` (the test-suite records of each finished run, field
 ``regime`` added), ``summary/<run>.json`` (its numbers; the marker that it is finished),
 ``best/<run>.pt`` (the policy the records were made with, so that checkpoints can be shipped and
 records re-made on another machine), ``progress.md`` (a table of the whole grid) and
@@ -37,7 +37,7 @@ from .config import TrainConfig, preset
 REGIMES = ("ours", "paper", "crowd", "lifelong", "smoke")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
-    "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours (SPEC 7): one fixed "
+    "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
     "instance per environment; for the transformer cores a causal mask, detached memory, no memory reset in training",
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
@@ -59,8 +59,10 @@ LIFELONG_EVAL_EVERY_AGENT_STEPS = 2_048_000
 # lengths of a custom suite instead of the 580 test episodes.
 TEST_SUITES = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None), "lifelong": ("lifelong-mazes", None)}
 TOTAL_STEPS = 20_000_000
-PARK_EVERY_S = 300.0  # how often the running runs' newest checkpoints are copied into out/inflight
-PARKED_FILES = ("config.json", "log.jsonl", "best.pt", "sweep_wall_s.json")  # besides the newest checkpoint
+# How often the running runs' newest checkpoints are copied into out/inflight: every blob committed
+# stays in every clone, so often enough that a lost machine costs at most half an hour of training.
+PARK_EVERY_S = 1800.0
+PARKED_FILES = ("config.json", "log.jsonl", "sweep_wall_s.json")  # besides the newest checkpoint and best.pt
 
 
 @dataclass(frozen=True)
@@ -132,8 +134,8 @@ def grid(cores, rewards, seeds, regimes) -> list[RunSpec]:
 def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threads: int) -> dict:
     """Trains (or resumes) one run, evaluates its best.pt on the test suite, writes its records and
     summary. Called in a child process by ``run_sweep``."""
-    from .checkpoint import list_checkpoints, load_checkpoint
-    from .eval.results import make_record, write_results
+    from .checkpoint import list_checkpoints, load_checkpoint, save_policy
+    from .eval.results import case_records, write_results
     from .eval.runner import evaluate
     from .eval.suites import suite_cases
     from .training import make_trainer, policy_from_checkpoint
@@ -158,26 +160,10 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     cases = suite_cases(suite, lengths)
     results = evaluate(cases, policy)
     eval_s = time.perf_counter() - start
-    records = [
-        make_record(
-            m,
-            c.length,
-            c.seed,
-            agents=c.agents,
-            task=c.task,
-            algorithm=spec.algorithm,
-            suite=suite,
-            greedy=False,
-            backend="srmt",
-            reward=spec.reward,
-            train_seed=spec.seed,
-            core=spec.core,
-            regime=spec.regime,
-            checkpoint=f"{spec.name}/{best.name}",
-        )  # fmt: skip
-        for c, m in zip(cases, results)
-    ]
-    write_results(records, out / "records" / f"{spec.name}.json", indent=None)
+    records = case_records(cases, results, algorithm=spec.algorithm, suite=suite, greedy=False, backend="srmt",
+                           reward=spec.reward, train_seed=spec.seed, core=spec.core, regime=spec.regime,
+                           checkpoint=f"{spec.name}/{best.name}")  # fmt: skip
+    write_results(records, out / "records" / f"{spec.name}.json.gz", indent=None, csv_too=False)
     curve = learning_curve(folder)
     summary = {
         **spec.__dict__,
@@ -193,10 +179,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         "best_checkpoint_update": int(data["update"]),
         **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in _test_metrics(results)},
     }
-    kept = out / "best" / f"{spec.name}.pt"
-    kept.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(best, kept.with_suffix(".tmp"))
-    os.replace(kept.with_suffix(".tmp"), kept)
+    save_policy(data, out / "best" / f"{spec.name}.pt")  # the evaluated policy, without what only resuming needs
     _write_json(out / "summary" / f"{spec.name}.json", summary)  # last: the marker that the run is finished
     shutil.rmtree(parked, ignore_errors=True)  # finished: nothing left to resume
     return summary
@@ -237,10 +220,11 @@ class WallClock:
 
 
 def park(folder: Path, parked: Path) -> bool:
-    """Copies a running run's newest checkpoint, its best policy, config, log and training wall time
-    (``WallClock``) into ``parked``, replacing the previous copy as a whole, so a reader never sees
-    half of one. Returns False when there is no new checkpoint to park."""
-    from .checkpoint import list_checkpoints
+    """Copies a running run's newest checkpoint, its best policy (without the optimiser state, which
+    only resuming from it would need), config, log and training wall time (``WallClock``) into
+    ``parked``, replacing the previous copy as a whole, so a reader never sees half of one. Returns
+    False when there is no new checkpoint to park."""
+    from .checkpoint import list_checkpoints, load_checkpoint, save_policy
 
     checkpoints = list_checkpoints(folder / "checkpoints")
     if not checkpoints or (parked / "checkpoints" / checkpoints[-1].name).exists():
@@ -249,6 +233,8 @@ def park(folder: Path, parked: Path) -> bool:
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / "checkpoints").mkdir(parents=True)
     shutil.copyfile(checkpoints[-1], tmp / "checkpoints" / checkpoints[-1].name)  # written atomically by the run
+    if (folder / "best.pt").exists():  # the best policy so far, for the final evaluation: its weights only
+        save_policy(load_checkpoint(folder / "best.pt"), tmp / "best.pt")
     for name in PARKED_FILES:
         if (folder / name).exists():
             shutil.copyfile(folder / name, tmp / name)
@@ -409,7 +395,8 @@ def learning_speed_table(out: Path, specs: list[RunSpec]) -> str:
 def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_steps: int | None,
               park_every: float = PARK_EVERY_S, threads: int | None = None) -> int:  # fmt: skip
     """Runs every unfinished run of ``specs``, ``jobs`` processes at a time, parking the running ones
-    every ``park_every`` seconds (``park``). ``threads``: intra-op threads per run (None: the cores
+    every ``park_every`` seconds (``park``; 0: never, the run folders in ``work`` are enough to resume
+    on this machine). ``threads``: intra-op threads per run (None: the cores
     split between the jobs; 0: each run adapts to the load, for a sweep that shares the machine with
     other work). A run that another sweep on the same ``work`` is training (its lock, ``claim``) is
     skipped. Returns the number of failed runs. SIGINT/SIGTERM stop the children (each checkpoints)
@@ -453,7 +440,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 print(f"started  {spec.name}", file=sys.stderr, flush=True)
                 write_progress(out, specs, set(running))
             time.sleep(1.0)
-            if time.perf_counter() - parked_at >= park_every:
+            if park_every and time.perf_counter() - parked_at >= park_every:
                 parked_at = time.perf_counter()
                 for name in running:
                     _park_running(work / name, out / "inflight" / name)
@@ -467,7 +454,8 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 s = finished(out, spec)
                 if proc.returncode != 0 or s is None:
                     if stopping["signum"]:  # it stopped on the signal before the loop below could park it
-                        _park_running(work / name, out / "inflight" / name)
+                        if park_every:
+                            _park_running(work / name, out / "inflight" / name)
                     else:
                         failed += 1
                         print(f"FAILED   {name} (exit {proc.returncode}; see {work / (name + '.stderr')})",
@@ -483,7 +471,8 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 write_progress(out, specs, set(running))
         for name, (proc, _, _, lock) in running.items():
             proc.wait()  # stopped by a signal: each child wrote a checkpoint, which is parked now
-            _park_running(work / name, out / "inflight" / name)
+            if park_every:
+                _park_running(work / name, out / "inflight" / name)
             lock.close()
     finally:
         for s, h in previous.items():

@@ -13,8 +13,8 @@ from srmt.eval.suites import suite_cases
 from srmt.training import policy_from_checkpoint
 
 SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
-# Trained in the paper regime (SPEC 7's reference behaviours): it learns late and generalises poorly
-# (RESULTS.md), so it is held to what it does on the shortest corridors only.
+# Trained in the paper regime (the reference code's behaviours: causal mask, detached memory, no reset): it
+# learns late and generalises poorly (RESULTS.md), so it is held to what it does on the shortest corridors only.
 PAPER = [p for p in SHIPPED if p.stem.endswith("-paper")]
 # Lifelong MAPF on the POGEMA benchmark's mazes: another task, held to beating shortest-path following.
 LIFELONG = [p for p in SHIPPED if "-lifelong-" in p.stem]

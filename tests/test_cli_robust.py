@@ -13,24 +13,15 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import ROOT, assert_refused, srmt
 
-ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "checkpoints" / "srmt-sparse-seed1.pt"
 SMOKE = ["train", "--preset", "smoke", "--log-every", "10", "--checkpoint-every", "100"]
-
-
-def srmt(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=timeout)  # fmt: skip
 
 
 def record(metrics: dict, length: int = 5, seed: int = 0, algorithm: str = "SRMT") -> dict:
     env = {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed}
     return {"metrics": metrics, "env_grid_search": env, "algorithm": algorithm, "suite": "custom", "reward": "sparse"}
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def setup_files(tmp: Path) -> None:
@@ -77,14 +68,8 @@ ERROR_ROWS = [
                                                            enumerate(ERROR_ROWS)])  # fmt: skip
 def test_bad_input_is_one_line_exit_2_and_changes_nothing(tmp_path, args, message):
     setup_files(tmp_path)
-    before = snapshot(tmp_path)
-    proc = srmt(*args, cwd=tmp_path)
-    assert proc.returncode == 2, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("srmt: error: "), proc.stderr
-    assert message in lines[0]
+    proc = assert_refused(args, message, tmp_path)
     assert "weights_only=False" not in proc.stderr
-    assert snapshot(tmp_path) == before
 
 
 def test_help_of_every_command(tmp_path):
@@ -193,22 +178,3 @@ def test_corrupt_newest_checkpoint_resumes_from_the_previous_one(tmp_path):
     assert (ckpt_dir / "ckpt_000000000200.pt.corrupt").exists()
     updates = assert_logs_consistent(tmp_path / "run")
     assert updates[-1] == 250 and 110 in updates and 200 not in updates[updates.index(100) + 1 : updates.index(110)]
-
-
-def test_eval_keeps_the_previous_results_file_when_interrupted(tmp_path):
-    (tmp_path / "r.json").write_text("[]")
-    # The checkpoint twice: a second pass of the 580 episodes is still to run when the first one's
-    # progress bar shows, however fast or loaded the machine.
-    # SIGINT back to its default in the child: a test run started in the background of a script inherits
-    # SIGINT ignored, and Python then never turns it into KeyboardInterrupt (seen in a CI run).
-    proc = subprocess.Popen([sys.executable, "-m", "srmt", "eval", "--checkpoint", str(CHECKPOINT), str(CHECKPOINT),
-                             "--out", "r.json"], cwd=tmp_path, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
-    # Interrupt once episodes are running (not during start-up, which a loaded machine stretches).
-    seen, deadline = "", time.time() + 300
-    while "/580" not in seen and time.time() < deadline and proc.poll() is None:
-        seen += proc.stderr.read(1)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "Traceback" not in seen + err
-    assert (tmp_path / "r.json").read_text() == "[]" and not list(tmp_path.glob("*.tmp"))

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import srmt
 
 from srmt.eval.results import make_record, markdown_report, paired_test, read_results, seed_means, write_results
 from srmt.eval.runner import evaluate, evaluate_in_pogema
@@ -152,10 +150,6 @@ def test_mixed_suites_and_bad_files_are_refused(tmp_path):
         read_results([tmp_path / "c.json"])
 
 
-def srmt(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
-
-
 def test_eval_cli_scripted_then_report(tmp_path):
     proc = srmt("eval", "--scripted", "path_following", "random", "--lengths", "3,5", "--out", "r.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -190,3 +184,20 @@ def test_lifelong_report_shows_the_published_throughputs_beside_ours():
     assert "| 2.587 |" in row and "1.010 ±" in row  # RHCR's published mean at 64 agents, and ours
     crowd = [make_record({"CSR": 1.0}, 5, 0, agents=4, task="crowd", algorithm="SRMT", suite="crowd-test")]
     assert "published" not in markdown_report(crowd)
+
+
+def test_compressed_records_read_back_as_written(tmp_path):
+    """A sweep's records/<run>.json.gz: gzip, the same bytes for the same records (no timestamp), read by
+    every command that reads records; a file cut short is a one-line error."""
+    records = [make_record({"CSR": 1.0, "ISR": 1.0}, 5, s, algorithm="SRMT", suite="custom") for s in range(3)]
+    path, csv_path = write_results(records, tmp_path / "r.json.gz", indent=None, csv_too=False)
+    first = path.read_bytes()
+    assert csv_path is None and first[:2] == b"\x1f\x8b"  # gzip's magic number
+    write_results(records, path, indent=None, csv_too=False)
+    assert path.read_bytes() == first
+    assert read_results([path]) == records
+    proc = srmt("report", "r.json.gz", cwd=tmp_path)
+    assert proc.returncode == 0 and "1.00 ± 0.00" in proc.stdout, proc.stderr
+    (tmp_path / "cut.json.gz").write_bytes(first[: len(first) // 2])
+    with pytest.raises(ValueError, match="cannot read"):
+        read_results([tmp_path / "cut.json.gz"])

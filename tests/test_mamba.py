@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from dataclasses import replace
 
 import pytest
 import torch
+from conftest import srmt
 
 from srmt.checkpoint import load_checkpoint
 from srmt.config import preset
@@ -311,17 +310,15 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
 
 
 def test_train_and_eval_cli_take_mamba(tmp_path):
-    def srmt(*args):
-        return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=tmp_path,
-                              timeout=600)  # fmt: skip
-
-    proc = srmt("train", "--preset", "mamba-smoke", "--total-steps", "2880", "--out", "run", "--threads", "1")
+    proc = srmt(
+        "train", "--preset", "mamba-smoke", "--total-steps", "2880", "--out", "run", "--threads", "1", cwd=tmp_path
+    )
     assert proc.returncode == 0, proc.stderr
-    proc = srmt("eval", "--checkpoint", "run", "--lengths", "3", "--out", "res.json")
+    proc = srmt("eval", "--checkpoint", "run", "--lengths", "3", "--out", "res.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     records = json.loads((tmp_path / "res.json").read_text())
     assert len(records) == 10 and {r["algorithm"] for r in records} == {"MAMBA"}
-    bad = srmt("train", "--preset", "mamba-smoke", "--attention-heads", "3", "--out", "bad")
+    bad = srmt("train", "--preset", "mamba-smoke", "--attention-heads", "3", "--out", "bad", cwd=tmp_path)
     assert bad.returncode != 0 and "attention_heads: 3 does not divide mamba_hidden 64" in bad.stderr
 
 

@@ -7,8 +7,9 @@ from dataclasses import replace
 import pytest
 import torch
 
-from srmt.models import ModelConfig, clib, make_core
+from srmt.models import ModelConfig, make_core
 from srmt.models import memory_loop as fused
+from srmt.native import clib
 
 T, B, N, D = 7, 5, 3, 16
 
@@ -67,3 +68,27 @@ def test_the_eager_loop_runs_where_the_fused_one_cannot(monkeypatch):
     monkeypatch.setattr(clib, "_built", {})
     monkeypatch.setenv("SRMT_FUSED", "0")
     assert not fused.usable(core, x)
+
+
+@pytest.mark.parametrize("name", ["srmt", "rmt"])
+@pytest.mark.parametrize("width, heads", [(16, 4), (64, 4), (512, 8)])  # the presets' widths: Bottleneck, lifelong
+def test_fused_loop_at_every_width_the_presets_compile(name, width, heads, monkeypatch):
+    torch.manual_seed(0)
+    core = make_core(ModelConfig(core=name, hidden=width, heads=heads))
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(3, 2, 3, width, generator=g)
+    state = (core.initial_state(2, 3) + 0.3 * torch.randn(2, 3, core.state_dim, generator=g)).detach()
+    reset = torch.rand(3, 2, 3, generator=g) < 0.2
+    active = torch.rand(3, 2, 3, generator=g) < 0.8
+    eager = unroll(core, x, state, reset, active, False, monkeypatch)
+    ours = unroll(core, x, state, reset, active, True, monkeypatch)
+    for key, want in eager.items():
+        if want is None:
+            continue
+        scale = max(1.0, want.abs().max().item())
+        assert (ours[key] - want).abs().max().item() <= 5e-5 * scale, (key, width)
+
+
+def test_the_stack_guard_refuses_widths_whose_arrays_would_not_fit():
+    core = make_core(ModelConfig(core="srmt", hidden=4096, heads=8))
+    assert not fused.usable(core, torch.randn(1, 1, 2, 4096))  # the eager loop runs instead

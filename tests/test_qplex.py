@@ -6,12 +6,11 @@ from __future__ import annotations
 import csv
 import itertools
 import json
-import subprocess
-import sys
 from dataclasses import replace
 
 import pytest
 import torch
+from conftest import srmt
 
 from srmt.checkpoint import load_checkpoint
 from srmt.config import preset
@@ -185,16 +184,14 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
 
 
 def test_train_and_eval_cli_take_qplex(tmp_path):
-    def srmt(*args):
-        return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=tmp_path,
-                              timeout=600)  # fmt: skip
-
-    proc = srmt("train", "--preset", "qplex-smoke", "--total-steps", "1920", "--out", "run", "--threads", "1")
+    proc = srmt(
+        "train", "--preset", "qplex-smoke", "--total-steps", "1920", "--out", "run", "--threads", "1", cwd=tmp_path
+    )
     assert proc.returncode == 0, proc.stderr
     assert "qplex" in proc.stderr
-    proc = srmt("eval", "--checkpoint", "run", "--lengths", "3,5", "--out", "res.json")
+    proc = srmt("eval", "--checkpoint", "run", "--lengths", "3,5", "--out", "res.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     records = json.loads((tmp_path / "res.json").read_text())
     assert len(records) == 20 and {r["algorithm"] for r in records} == {"QPLEX"}
-    bad = srmt("train", "--preset", "qplex-smoke", "--num-kernel", "0", "--out", "bad")
+    bad = srmt("train", "--preset", "qplex-smoke", "--num-kernel", "0", "--out", "bad", cwd=tmp_path)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines()[-1].endswith("num_kernel: must be at least 1, got 0")

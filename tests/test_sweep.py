@@ -10,8 +10,10 @@ import sys
 import time
 
 import pytest
+from conftest import srmt
 
 from srmt.config import preset
+from srmt.eval.results import load_json
 from srmt.sweep import RunSpec, grid, regime_config
 
 SWEEP = ["sweep", "--regimes", "smoke", "--cores", "srmt,gru", "--rewards", "sparse", "--seeds", "1,2", "--jobs", "2",
@@ -50,10 +52,6 @@ def test_lifelong_regime_trains_the_cpu_preset_with_the_follower_reward_only():
             regime_config(bad)
 
 
-def srmt(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
-
-
 def test_dry_run_prints_the_grid_and_an_estimate(tmp_path):
     proc = srmt(*SWEEP, "--dry-run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -79,7 +77,7 @@ def test_killed_sweep_finishes_on_rerun_without_redoing_finished_runs(tmp_path):
     done = {p.name: p.read_bytes() for p in summaries.glob("*.json")}
     assert len(done) == 4 and all(done[name] == data for name, data in first.items())
     for name in done:
-        records = json.loads((tmp_path / "out" / "records" / name).read_text())
+        records = load_json(tmp_path / "out" / "records" / f"{name}.gz")  # compressed: records/<run>.json.gz
         assert len(records) == 20 and {r["regime"] for r in records} == {"smoke"}
         assert json.loads(done[name])["agent_steps"] == 25600
     assert "4 of 4 runs finished" in (tmp_path / "out" / "progress.md").read_text()
@@ -182,7 +180,9 @@ def test_curves_command_plots_summaries_and_refuses_other_files(tmp_path):
 def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
     import shutil
 
-    from srmt.checkpoint import list_checkpoints
+    import torch
+
+    from srmt.checkpoint import list_checkpoints, load_checkpoint
     from srmt.runlog import read_log
     from srmt.sweep import park, run_one
     from srmt.training import make_trainer
@@ -203,7 +203,10 @@ def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
     assert list_checkpoints(work / spec.name / "checkpoints")
     assert not (out / "inflight" / spec.name).exists()  # finished: the parked copy is gone
     evaluated = list_checkpoints(work / spec.name / "checkpoints")[-1]  # the smoke task has no best.pt
-    assert (out / "best" / f"{spec.name}.pt").read_bytes() == evaluated.read_bytes()
+    kept, trained = load_checkpoint(out / "best" / f"{spec.name}.pt"), load_checkpoint(evaluated)
+    assert kept["model"].keys() == trained["model"].keys()
+    assert all(torch.equal(kept["model"][k], trained["model"][k]) for k in kept["model"])
+    assert "optimizer" in trained and "optimizer" not in kept  # the kept policy holds what acting needs
 
 
 def test_a_lifelong_run_reports_throughput_where_others_report_csr(tmp_path):
@@ -291,3 +294,27 @@ def test_a_run_started_by_a_sweep_stops_when_the_sweep_is_killed_outright(tmp_pa
     while time.time() < deadline and not stopped.exists():
         time.sleep(0.1)
     assert stopped.exists(), "the run went on after its sweep was killed"
+
+
+def test_a_park_holds_the_best_policy_as_weights_only(tmp_path):
+    """Resuming needs the newest checkpoint; the best policy so far is parked for the final evaluation
+    only, so without the optimiser and random states (a third of the bytes of a full checkpoint)."""
+    import shutil
+
+    import torch
+
+    from srmt.checkpoint import list_checkpoints, load_checkpoint
+    from srmt.sweep import park
+    from srmt.training import make_trainer
+
+    spec, run, parked = RunSpec("smoke", "sparse", "gru", 1), tmp_path / "run", tmp_path / "parked"
+    make_trainer(regime_config(spec, 12800, threads=1), run, progress=False).run()
+    newest = list_checkpoints(run / "checkpoints")[-1]
+    shutil.copyfile(newest, run / "best.pt")  # as the trainer writes it: a whole checkpoint
+    assert park(run, parked)
+    kept, full = load_checkpoint(parked / "best.pt"), load_checkpoint(run / "best.pt")
+    assert "optimizer" in full and "optimizer" not in kept and "rng_torch" not in kept
+    assert all(torch.equal(kept["model"][k], full["model"][k]) for k in full["model"])
+    assert kept["best_score"] == full["best_score"]
+    assert (parked / "checkpoints" / newest.name).read_bytes() == newest.read_bytes()  # what resuming reads
+    assert (parked / "best.pt").stat().st_size < (run / "best.pt").stat().st_size / 2

@@ -23,7 +23,7 @@ from srmt.tasks.bottleneck import bottleneck_ascii, bottleneck_obstacles, bottle
 
 STAY, UP, DOWN, LEFT, RIGHT = range(5)
 
-# SPEC section 3: (a0 start, a1 start, a0 goal, a1 goal) per test seed, rows relative to L where marked.
+# The reference's instances: (a0 start, a1 start, a0 goal, a1 goal) per test seed, rows relative to L where marked.
 SPEC_TABLE = {
     0: ((1, 5), ("L+3", 2), ("L+2", 0), (0, 0)),
     1: ((0, 4), ("L+3", 8), ("L+2", 1), (1, 8)),
@@ -284,3 +284,24 @@ def test_the_benchmark_names_of_the_lifelong_sets_are_aliases():
     assert suite_name("validation-random") == "lifelong-random" and suite_name("crowd-test") == "crowd-test"
     with pytest.raises(ValueError, match="unknown name 'validation-maze'"):
         suite_cases("validation-maze")
+
+
+def test_the_engine_imports_nothing_from_the_models():
+    """srmt/envs is the engine alone: the native-code loader it shares with the models lives in
+    srmt/native, so no module of srmt/envs names srmt.models."""
+    import ast
+    from pathlib import Path
+
+    import srmt.envs
+
+    offenders = []
+    for path in Path(srmt.envs.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names = [("." * node.level) + (node.module or "")]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            offenders += [f"{path.name}: {n}" for n in names if n.startswith(("..models", "srmt.models"))]
+    assert offenders == []

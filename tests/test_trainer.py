@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import srmt
 
 from srmt.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
 from srmt.config import TrainConfig, preset
@@ -147,10 +146,6 @@ def test_corrupt_and_missing_checkpoints(tmp_path):
     torch.save({"hello": torch.zeros(1)}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="not an srmt checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
-
-
-def srmt(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "srmt", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
 @pytest.mark.parametrize(

@@ -223,12 +223,22 @@ def random_starts_goals(obstacles: np.ndarray, num_agents: int, seed: int | None
 
 
 def lifelong_goal_sequences(
-    obstacles: np.ndarray, first_goals: np.ndarray, seed: int | None, length: int, targets: np.ndarray | None = None
+    obstacles: np.ndarray,
+    first_goals: np.ndarray,
+    seed: int | None,
+    length: int,
+    targets: np.ndarray | None = None,
+    obs_radius: int = 0,
 ) -> np.ndarray:
     """Goal sequences for ``restart`` episodes, as POGEMA 1.4.0 draws them: one generator per agent
     seeded from ``default_rng(seed)``; each next goal is a uniform cell of the agent's component (in
-    row-major order), or of ``targets`` (K, 2) in their order when the map lists its possible targets,
-    redrawn while it equals the goal just reached. Returns ``(N, length, 2)``.
+    row-major order), redrawn while it equals the goal just reached, or a cell of ``targets`` (K, 2) in
+    their order when the map lists its possible targets. Returns ``(N, length, 2)``.
+
+    With ``targets`` POGEMA compares the drawn cell (map coordinates) with the agent's position in its
+    padded coordinates, ``obs_radius`` rows and columns further: so it may draw the goal just reached
+    again, and redraws the cell ``(r, r)`` past it instead. Reproduced as it is, so that the benchmark's
+    warehouse episodes are POGEMA's.
 
     ``length = max_episode_steps + 1`` is always enough: every goal after the first costs a step.
     """
@@ -249,12 +259,13 @@ def lifelong_goal_sequences(
             raise ValueError(f"goals: agent {i}'s component has a single cell, no new goal can be drawn")
         rng = np.random.default_rng(seeds[i])
         out[i, 0] = first_goals[i]
+        shift = obs_radius if targets is not None else 0
         k = 1
         while k < length:
             # Batched draws give the same stream as POGEMA's one-at-a-time ``choice``.
             for idx in rng.integers(0, len(cells), size=2 * (length - k) + 8):
                 cell = cells[idx]
-                if cell[0] == out[i, k - 1, 0] and cell[1] == out[i, k - 1, 1]:
+                if cell[0] == out[i, k - 1, 0] + shift and cell[1] == out[i, k - 1, 1] + shift:
                     continue
                 out[i, k] = cell
                 k += 1

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from ..models import clib
+from ..native import clib
 
 
 class _Windows(ctypes.Structure):  # windows.c's Windows
@@ -130,7 +130,7 @@ def path_marker(env) -> torch.Tensor:
 
 
 def srmt_observation(env) -> torch.Tensor:
-    """The SRMT reference's observation (SPEC section 4), three channels:
+    """The SRMT reference code's observation, three channels:
 
     1. obstacles -1, free 0, +1 on the agent's shortest path to its own goal (own cell included);
     2. 1 on every cell holding an agent (POGEMA's board, the agent itself at the centre);

@@ -1,4 +1,4 @@
-"""Rewards by name (SPEC section 5), computed on the batch. Each is a function of ``RewardInputs``
+"""Rewards by name (the paper's and the reference code's), computed on the batch. Each is a function of ``RewardInputs``
 returning (B, N) float32; a new reward is one more function in ``REWARDS``.
 
 All give +1 on the step an agent reaches its goal (POGEMA's env reward) and, on every other step of

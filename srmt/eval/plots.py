@@ -12,6 +12,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 from .results import axis_of, summarize, tables  # noqa: E402
 
 METRICS = (("CSR", "higher is better"), ("ISR", "higher is better"), ("SoC", "lower is better"))
+UNTRAINED = "scripted"  # the group of records without a training reward: the scripted floors
+# A t interval over 2-3 seeds can pass a metric's range; the bars' whiskers stop at its ends.
+RANGES = {"CSR": (0.0, 1.0), "ISR": (0.0, 1.0), "SoC": (0.0, float("inf"))}
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
@@ -38,18 +41,19 @@ def bars_by_reward(records: list[dict], out: str | Path) -> list[Path]:
                 if row is None or row[metric] is None:
                     continue
                 mean, lo, hi = row[metric]
+                lo, hi = max(lo, RANGES[metric][0]), min(hi, RANGES[metric][1])
                 xs.append(i + (j - (len(methods) - 1) / 2) * width)
                 ys.append(mean)
                 errs.append([[mean - lo], [hi - mean]])
             if xs:
                 yerr = [[e[0][0] for e in errs], [e[1][0] for e in errs]]
                 ax.bar(xs, ys, width, yerr=yerr, capsize=3, label=method)
-        ax.set_xticks(range(len(rewards)), [r or "-" for r in rewards], rotation=15)
+        ax.set_xticks(range(len(rewards)), [r or UNTRAINED for r in rewards], rotation=15)
         if metric != "SoC":
             ax.set_ylim(0, 1.05)
         ax.set_title(f"{metric} ({note})")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Bottleneck: scores by reward (mean, 95% interval)")
+    axes[-1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # beside the bars, not on them
+    fig.suptitle("Bottleneck: scores by reward (mean, 95% interval over training seeds, cut at the metric's range)")
     fig.tight_layout(rect=(0, 0, 1, 0.93))  # room for the title above the panels' own titles
     return _save(fig, Path(out), "fig2_scores_by_reward")
 
@@ -77,7 +81,7 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
             if metric != "SoC":
                 ax.set_ylim(-0.03, 1.03)
             ax.set_xlabel("agents" if crowd else "corridor length")
-            ax.set_title(f"{metric} ({note}), reward {reward or '-'}")
+            ax.set_title(f"{metric} ({note}), " + (f"reward {reward}" if reward else UNTRAINED))
         row_axes[0].legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, Path(out), "crowd_scores_by_agents" if crowd else "fig3_generalisation")

@@ -8,6 +8,7 @@ A record: ``{"metrics": {CSR, ISR, SoC, ...}, "env_grid_search": {"map_name", "c
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 from collections import defaultdict
 from collections.abc import Sequence
@@ -35,14 +36,27 @@ def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task:
     return {"metrics": metrics, "env_grid_search": grid, **meta}
 
 
-def write_results(records: list[dict], path: str | Path, indent: int | None = 1) -> tuple[Path, Path]:
-    """The records as JSON (written atomically: a kill leaves the previous file intact) and a CSV."""
+def case_records(cases: Sequence, results: Sequence[dict], **meta) -> list[dict]:
+    """One record per evaluated case (a ``Case`` and its metrics), each with the fields ``meta``
+    (algorithm, suite, reward, ...): what ``srmt eval``, the sweep and the quickstart all write."""
+    return [make_record(m, c.length, c.seed, agents=c.agents, task=c.task, **meta) for c, m in zip(cases, results)]
+
+
+def write_results(
+    records: list[dict], path: str | Path, indent: int | None = 1, csv_too: bool = True
+) -> tuple[Path, Path | None]:
+    """The records as JSON, gzip-compressed where ``path`` ends in ``.json.gz`` (records of a sweep: a
+    tenth of the size), written atomically (a kill leaves the previous file intact), and a CSV beside
+    it unless ``csv_too`` is False."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(records, indent=indent))
+    tmp = path.with_name(path.name + ".tmp")
+    data = json.dumps(records, indent=indent).encode()
+    tmp.write_bytes(gzip.compress(data, mtime=0) if path.name.endswith(".gz") else data)  # mtime 0: same bytes
     tmp.replace(path)
-    csv_path = path.with_suffix(".csv")
+    if not csv_too:
+        return path, None
+    csv_path = path.with_name(path.name.removesuffix(".gz")).with_suffix(".csv")
     keys = sorted({k for r in records for k in r["metrics"]})
     # Corridor records as before (length, [agents], seed); lifelong ones by benchmark map and agents.
     grid = [k for k in ("corridor_length", "num_agents", "seed") if any(k in r["env_grid_search"] for r in records)]
@@ -58,17 +72,51 @@ def write_results(records: list[dict], path: str | Path, indent: int | None = 1)
     return path, csv_path
 
 
+def load_json(path: str | Path):
+    """A JSON file, or a gzip-compressed one (``.gz``)."""
+    path = Path(path)
+    raw = path.read_bytes()
+    return json.loads(gzip.decompress(raw) if path.name.endswith(".gz") else raw)
+
+
+def record_problem(r: object) -> str:
+    """What makes ``r`` no evaluation record, or "" for a good one: a record needs ``metrics`` (names to
+    numbers), ``env_grid_search`` (with ``map_name`` and a ``corridor_length`` or ``num_agents``) and
+    ``algorithm``."""
+    if not isinstance(r, dict):
+        return f"expected a record (an object), got {type(r).__name__}"
+    metrics, grid = r.get("metrics"), r.get("env_grid_search")
+    if not isinstance(metrics, dict) or not metrics:
+        return "no metrics (a record needs metrics, env_grid_search and algorithm)"
+    bad = [k for k, v in metrics.items() if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if bad:
+        return f"metric {bad[0]!r} is {metrics[bad[0]]!r}, not a number"
+    if not isinstance(grid, dict):
+        return "no env_grid_search (a record needs metrics, env_grid_search and algorithm)"
+    if "map_name" not in grid or not ("corridor_length" in grid or "num_agents" in grid):
+        return "env_grid_search needs map_name and corridor_length or num_agents"
+    if not isinstance(r.get("algorithm"), str) or not r["algorithm"]:
+        return "no algorithm name"
+    return ""
+
+
 def read_results(paths: Sequence[str | Path]) -> list[dict]:
     records = []
     for p in paths:
         try:
-            data = json.loads(Path(p).read_text())
+            data = load_json(p)
         except FileNotFoundError:
             raise ValueError(f"results: {p} does not exist") from None
         except json.JSONDecodeError as err:
             raise ValueError(f"results: {p} is not JSON ({err.msg} at line {err.lineno})") from None
-        if not isinstance(data, list) or not all(isinstance(r, dict) and "metrics" in r for r in data):
+        except (OSError, EOFError, UnicodeDecodeError) as err:  # a .gz that is not gzip, or is cut short
+            raise ValueError(f"results: cannot read {p}: {err}") from None
+        if not isinstance(data, list):
             raise ValueError(f"results: {p} is not a list of evaluation records")
+        for i, r in enumerate(data):
+            problem = record_problem(r)
+            if problem:
+                raise ValueError(f"results: {p} entry {i}: {problem}")
         records.extend(data)
     if not records:
         raise ValueError(f"results: no records in {', '.join(map(str, paths))}; nothing to report")
@@ -153,7 +201,8 @@ def table_metrics(records: list[dict]) -> tuple[str, ...]:
     return SUMMARY_METRICS if any("CSR" in r["metrics"] for r in records) else ("avg_throughput",)
 
 
-PUBLISHED_FILE = Path(__file__).resolve().parents[2] / "docs" / "results" / "pogema-benchmark-published.json"
+# Package data, so that an installed srmt has it too
+PUBLISHED_FILE = Path(__file__).resolve().parent / "data" / "pogema-benchmark-published.json"
 PUBLISHED_SHOWN = ("RHCR", "Follower", "MATS-LP", "QPLEX", "MAMBA")
 
 
@@ -163,8 +212,17 @@ def published_columns(records: list[dict], names: Sequence[str] = PUBLISHED_SHOW
     suite = str(records[0].get("suite", "")) if records else ""
     if not suite.startswith("lifelong-") or not path.exists():
         return []
+    from ..tasks import map_set
+
     sets = json.loads(path.read_text())["sets"].get(suite, {})
-    return [(name, {int(n): v["mean"] for n, v in sets[name].items()}) for name in names if name in sets]
+    total = len(map_set(suite).seeds)  # episodes per N of the suite
+    columns = []
+    for name in (n for n in names if n in sets):
+        # a published mean over fewer episodes than the suite's (MATS-LP's warehouse: 50 of 128) says so
+        counts = {v["maps"] for v in sets[name].values()}
+        label = name if counts == {total} else f"{name}, {'/'.join(map(str, sorted(counts)))} of {total} seeds"
+        columns.append((label, {int(n): v["mean"] for n, v in sets[name].items()}))
+    return columns
 
 
 def seed_means(records: list[dict], metric: str) -> dict:
@@ -248,7 +306,7 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
         lines.append(f"\nMean ± half-width of the 95% interval; training seeds per method: {seeds}.\n")
         if published:
             lines.append("(published): the POGEMA benchmark's released results (mean over the 128 maps), not rerun "
-                         "here; source in docs/results/pogema-benchmark-published.json.\n")  # fmt: skip
+                         "here; source in srmt/eval/data/pogema-benchmark-published.json.\n")  # fmt: skip
         lines += _seed_table(records, methods, shown[0])
         names = [m[0] for m in methods]
         if compare and compare[0] in names and (compare[1] == "all" or compare[1] in names):

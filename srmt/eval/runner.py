@@ -122,9 +122,11 @@ def evaluate(
     device: str | torch.device = "cpu",
     observation: str = "srmt",
     progress=None,
+    finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
     """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline.
-    ``progress`` (a tqdm bar) counts finished episodes."""
+    ``progress`` (a tqdm bar) counts finished episodes; ``finished(index, metrics)`` hears of each case
+    as its batch ends (so an interrupted evaluation can keep what is done)."""
     out: list[dict[str, float] | None] = [None] * len(cases)
     for ids in _batches(cases):
         batch = [cases[i] for i in ids]
@@ -139,6 +141,8 @@ def evaluate(
         metrics = run_episodes(env, act, state, progress)
         for k, i in enumerate(ids):
             out[i] = {key: float(value[k]) for key, value in metrics.items()}
+            if finished is not None:
+                finished(i, out[i])
     return out  # type: ignore[return-value]
 
 
@@ -155,7 +159,13 @@ def evaluate_policy(policy: ActorCritic, env: GridEnv, greedy: bool, seed: int =
 
 @torch.no_grad()
 def evaluate_in_pogema(
-    cases: Sequence[Case], policy: ActorCritic, *, greedy: bool = False, torch_seed: int = 0, progress=None
+    cases: Sequence[Case],
+    policy: ActorCritic,
+    *,
+    greedy: bool = False,
+    torch_seed: int = 0,
+    progress=None,
+    finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
     """Plays each case in a real ``pogema_v0`` environment: pogema moves the agents and reports the
     metrics; our policy sees the SRMT observation computed from pogema's grid at every step (through
@@ -190,6 +200,8 @@ def evaluate_in_pogema(
             reset = torch.zeros_like(reset)
             if all(terminated) or all(truncated):
                 results.append({k: float(v) for k, v in infos[0]["metrics"].items()})
+                if finished is not None:
+                    finished(len(results) - 1, results[-1])
                 if progress is not None:
                     progress.update(1)
                 break

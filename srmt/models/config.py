@@ -1,4 +1,4 @@
-"""Model configuration: a frozen dataclass, with the two sizes of the paper as named presets."""
+"""Model configuration: a frozen dataclass, and the model sizes of the presets by name."""
 
 from __future__ import annotations
 
@@ -32,9 +32,15 @@ class ModelConfig:
     """reset memory and history at an episode's start (False: the reference code's training)"""
 
 
+# The model sizes srmt trains: the Bottleneck's (the paper's), the lifelong one of the shipped
+# ``*-lifelong-mazes.pt`` policies (preset lifelong-mazes-small, a CPU size), and the authors' lifelong
+# size (preset lifelong-mazes-authors: 64 filters x 8 residual blocks, core 512 wide, 8 heads; a GPU's).
 MODEL_SIZES = {
     "bottleneck": ModelConfig(),
-    "lifelong": ModelConfig(obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512),
+    "lifelong": ModelConfig(obs_radius=5, encoder_filters=16, hidden=64, heads=4, gru_hidden=64),
+    "lifelong-authors": ModelConfig(
+        obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512
+    ),  # fmt: skip
 }
 
 

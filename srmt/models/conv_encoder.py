@@ -6,10 +6,11 @@ large enough for the convolution kernels, or no C compiler (``clib``)."""
 from __future__ import annotations
 
 import ctypes
+from pathlib import Path
 
 import torch
 
-from . import clib
+from ..native import clib
 
 ENTRIES = ("encoder_forward_parts", "encoder_backward_parts")
 MAX_BLOCKS = 16  # conv_encoder.c's stack scratch for a forward without gradients
@@ -28,7 +29,7 @@ def _sizes(encoder) -> dict[str, int]:
 
 
 def _library(sizes: dict[str, int]) -> ctypes.CDLL | None:
-    return clib.build("conv_encoder.c", ENTRIES, **sizes)
+    return clib.build(Path(__file__).with_name("conv_encoder.c"), ENTRIES, **sizes)
 
 
 def library(encoder) -> ctypes.CDLL | None:

@@ -21,6 +21,9 @@
 #if !defined(WIDTH) || !defined(HEADS) || !defined(KEYS) || !defined(MLP)
 #error "build with -DWIDTH=<model width> -DHEADS=<heads> -DKEYS=<tokens per sequence> -DMLP=<MLP width>"
 #endif
+#if 4 * (10 * WIDTH + 2 * MLP) > 256 * 1024
+#error "the per-agent stack arrays would pass 256 KB (memory_loop.py STACK_LIMIT)"
+#endif
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import ctypes
 import operator
+from pathlib import Path
 
 import torch
 
-from . import clib
+from ..native import clib
 
 # The C enum's order: the block's parameters, then the memory token's position and the initial memory.
 PARAMS = (
@@ -47,7 +48,7 @@ class _Loop(ctypes.Structure):
 
 def library(width: int, heads: int, keys: int, mlp: int) -> ctypes.CDLL | None:
     entries = ("memory_loop_forward_parts", "memory_loop_backward_parts")
-    lib = clib.build("memory_loop.c", entries, width=width, heads=heads, keys=keys, mlp=mlp)
+    lib = clib.build(Path(__file__).with_name("memory_loop.c"), entries, width=width, heads=heads, keys=keys, mlp=mlp)
     if lib is not None:
         lib.memory_loop_step_floats.restype = ctypes.c_size_t
     return lib
@@ -57,12 +58,25 @@ def _sizes(core) -> tuple[int, int, int, int]:
     return core.D, core.block.self_attn.heads, core.L, core.block.mlp[0].out_features
 
 
+# The C loop keeps up to ten width-long and two MLP-long float arrays per agent on the stack of the
+# thread that runs it; OpenMP's worker threads may have as little as 2 MB, so the fused loop is used
+# only while those arrays stay far below (512 wide with a 2048 MLP: 36 KB). memory_loop.c refuses to
+# build past the same limit.
+STACK_LIMIT = 256 * 1024
+
+
+def stack_bytes(width: int, mlp: int) -> int:
+    return 4 * (10 * width + 2 * mlp)
+
+
 def usable(core: torch.nn.Module, x: torch.Tensor) -> bool:
     """Whether ``core``'s loop can run fused on inputs like ``x``."""
     dropout = core.training and core.block.self_attn.dropout > 0
     width, heads, _, mlp = _sizes(core)
     if x.device.type != "cpu" or x.dtype != torch.float32 or dropout or width % 8 or mlp % 8:
         return False  # the C code works in rows of 8 floats
+    if stack_bytes(width, mlp) > STACK_LIMIT:
+        return False  # its per-agent arrays live on the stack of an OpenMP thread
     return library(*_sizes(core)) is not None
 
 

@@ -19,6 +19,7 @@ from ..checkpoint import list_checkpoints, load_newest_good, save_checkpoint
 from ..config import TrainConfig
 from ..eval.runner import evaluate
 from ..models.policy import ActorCritic
+from ..progress import duration
 from ..runfolder import Interrupted, prepare_run_folder, stop_signals
 from ..runlog import RunLog
 from ..tasks import make_train_env, task_radius, train_map_cases
@@ -94,6 +95,7 @@ class Trainer:
         self._build_learner()
         self.best: tuple[float, float] = (-1.0, -1.0)
         self.solved_streak = 0  # training-map evaluations in a row with CSR 1.0 (for stop_when_solved)
+        self._told_duration = False
         self.update = 0
         self.agent_steps = 0
         self.sampler = torch.Generator(device=self.device).manual_seed(cfg.seed)
@@ -295,8 +297,16 @@ class Trainer:
             shown = [k for k in self.worker.stats.keys if k != "ep_length"]
             ep = "  ".join(f"{k} {episodes[k]:{'+.3f' if k == 'reward' else '.3f'}}" if k in episodes else f"{k} \u2014"
                            for k in shown)  # fmt: skip
-            line = f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  {ep}  lr {self.lr:.1e}"
+            left = (self.total_updates - self.update) * self.steps_per_update / max(sps, 1e-9)
+            line = (
+                f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  {ep}  lr {self.lr:.1e}  {duration(left)} left"
+            )
             end = "\r" if sys.stderr.isatty() else "\n"
+            if not self._told_duration and self.update < self.total_updates:  # once, at the first log line
+                self._told_duration = True
+                print(f"srmt train: about {duration(left)} to go at {sps:,.0f} agent-steps/s (each log line updates "
+                      "it; evaluations add time, early stopping saves some); Ctrl-C stops with a checkpoint, --resume "
+                      "continues", file=sys.stderr)  # fmt: skip
             print(line, end=end, file=sys.stderr, flush=True)
         return record
 

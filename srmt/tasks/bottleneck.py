@@ -1,5 +1,5 @@
-"""The Bottleneck task (SPEC section 3): its map generator and instances, its map sets' protocol and
-its training environments.
+"""The Bottleneck task (the paper's two rooms joined by a corridor one cell wide): its map generator and
+instances, its map sets' protocol and its training environments.
 
 - ``bottleneck-train``: 16 maps, L in {3, 4, 5, 6, 7, 8, 12, 16, 17, 18, 20, 21, 22, 23, 24, 27},
   episode limit 512.
@@ -26,10 +26,23 @@ BOTTLENECK_WIDTH = 9
 CORRIDOR_COL = 4
 
 
-def bottleneck_obstacles(length: int) -> np.ndarray:
-    """(L + 4, 9) bool obstacle array of the Bottleneck map with corridor length ``length``."""
+# The longest corridor srmt plays: an episode of L cells lasts up to 2L + 100 steps, and the engine keeps
+# canvas-sized fields per agent, so 10^5 cells already take minutes per episode on a CPU while 10^8
+# ran for ten minutes into 8 GB before failing (measured).
+MAX_LENGTH = 100_000
+
+
+def check_length(length: int) -> None:
+    """The one-line error for a corridor length no episode can use."""
     if not isinstance(length, (int, np.integer)) or length < 1:
         raise ValueError(f"length: the corridor length must be an integer >= 1, got {length!r}")
+    if length > MAX_LENGTH:
+        raise ValueError(f"length: at most {MAX_LENGTH:,} cells (an episode lasts 2L + 100 steps), got {length:,}")
+
+
+def bottleneck_obstacles(length: int) -> np.ndarray:
+    """(L + 4, 9) bool obstacle array of the Bottleneck map with corridor length ``length``."""
+    check_length(length)
     grid = np.zeros((length + 4, BOTTLENECK_WIDTH), dtype=bool)
     grid[2 : length + 2, :] = True
     grid[2 : length + 2, CORRIDOR_COL] = False

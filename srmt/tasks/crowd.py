@@ -1,6 +1,6 @@
-"""Crowded bottlenecks: the Bottleneck's corridor with N agents, half starting in each room, every
-goal in the opposite room (issue 11). With two agents a memory-less convention solves the
-Bottleneck; with many per room, conventions run out.
+"""Crowded bottlenecks: the Bottleneck's corridor with N agents (more than the paper's two), half
+starting in each room, every goal in the opposite room. With two agents a memory-less convention
+solves the Bottleneck; with many per room, conventions run out.
 
 Geometry: 9 cells wide, a top room of R free rows, the corridor (L rows of ``####.####``), a bottom
 room of R free rows; ``R = 2`` (the Bottleneck's rooms) for N <= 8, 3 for N <= 12, 4 for N <= 16, so
@@ -35,7 +35,8 @@ def room_rows(agents: int) -> int:
     return 2 if agents <= 8 else 3 if agents <= 12 else 4
 
 
-def _check(length: int, agents: int) -> None:
+def check_crowd(length: int, agents: int) -> None:
+    """The one-line error for a crowded corridor no episode can have."""
     if not isinstance(length, (int, np.integer)) or length < 1:
         raise ValueError(f"length: the corridor length must be an integer >= 1, got {length!r}")
     if not isinstance(agents, (int, np.integer)) or agents < 2 or agents % 2 or agents > MAX_CROWD:
@@ -44,7 +45,7 @@ def _check(length: int, agents: int) -> None:
 
 def crowd_obstacles(length: int, agents: int) -> np.ndarray:
     """(L + 2R, 9) bool obstacles: two rooms of R rows joined by the one-cell corridor."""
-    _check(length, agents)
+    check_crowd(length, agents)
     R = room_rows(agents)
     grid = np.zeros((length + 2 * R, BOTTLENECK_WIDTH), dtype=bool)
     grid[R : R + length, :] = True
@@ -53,7 +54,7 @@ def crowd_obstacles(length: int, agents: int) -> np.ndarray:
 
 
 def crowd_starts_goals(length: int, agents: int, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
-    _check(length, agents)
+    check_crowd(length, agents)
     R, half = room_rows(agents), agents // 2
     rng = np.random.default_rng(seed)
     top = np.array([(r, c) for r in range(R) for c in range(BOTTLENECK_WIDTH)], np.int64)

@@ -65,7 +65,8 @@ def warehouse_layout(agents: int, seed: int, max_steps: int) -> Layout:
     rng.shuffle(goals)
     obstacles = np.array([[ch == "#" for ch in row] for row in rows])
     targets = np.array(goals, dtype=np.int64)
-    sequences = lifelong_goal_sequences(obstacles, targets[:agents], seed, max_steps + 1, targets=targets)
+    sequences = lifelong_goal_sequences(obstacles, targets[:agents], seed, max_steps + 1, targets=targets,
+                                        obs_radius=LIFELONG_SETTINGS["obs_radius"])  # fmt: skip
     return make_layout(obstacles, np.array(starts[:agents], dtype=np.int64), sequences, max_steps)
 
 

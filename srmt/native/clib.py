@@ -1,6 +1,6 @@
 """Small C kernels for the CPU, built on first use and called through ctypes.
 
-Each kernel is one C file next to this module, compiled once per source version, sizes and machine
+Each kernel is one C file beside the module that uses it, compiled once per source version, sizes and machine
 into ``$XDG_CACHE_HOME/srmt`` (``~/.cache/srmt``) with the system's ``cc``: no torch headers, about a
 second per build. Where no compiler is found (or ``SRMT_FUSED=0``) ``build`` gives None and the
 callers run their eager PyTorch code, which stays the reference that tests compare against.
@@ -35,7 +35,7 @@ def enabled() -> bool:
 
 
 def build(source: str | Path, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | None:
-    """``source`` (a C file beside this module, or a path) compiled with ``-D<NAME>=<value>`` per
+    """``source`` (a C file's path, or a name beside this module) compiled with ``-D<NAME>=<value>`` per
     size, its ``entries`` returning int; None, with one warning, where it cannot be built. The
     headers beside this module (``parts.h``) are on the include path."""
     key = (str(source), tuple(sorted(sizes.items())))
