@@ -38,6 +38,16 @@ def _cores(text: str | None) -> tuple[str, ...]:
     return tuple(parse_list(text, "cores", valid=CORES)) if text is not None else tuple(CORES)
 
 
+def _import_follower_lite(args: argparse.Namespace) -> int:
+    from .follower_lite import import_follower_lite
+
+    if not Path(args.onnx).is_file():
+        raise ValueError(f"onnx: no file {args.onnx}")
+    check_writable(Path(args.out), "out", is_dir=False)
+    print(f"wrote {import_follower_lite(args.onnx, args.out)}")
+    return 0
+
+
 def _models(args: argparse.Namespace) -> int:
     """Parameter counts of every core at both model sizes."""
     from .models import CORES, ActorCritic
@@ -160,8 +170,17 @@ def _eval(args: argparse.Namespace) -> int:
     for what in args.checkpoint or []:
         data = load_checkpoint(what, device)
         policy, cfg = policy_from_checkpoint(data, device)
-        check_policy_fits(cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}")
-        meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower())
+        check_policy_fits(
+            cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}", cfg.model.observation
+        )
+        meta = dict(
+            reward=cfg.reward,
+            train_seed=cfg.seed,
+            checkpoint=data["path"],
+            core=method_name(cfg).lower(),
+            observation=cfg.model.observation,
+            algo=cfg.algo,
+        )
         jobs.append((what, args.algorithm or method_name(cfg), policy, meta))
     names = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}
     jobs += [(what, names.get(what, what), None, {}) for what in args.scripted or []]
@@ -321,7 +340,9 @@ def _render(args: argparse.Namespace) -> int:
 
         policy, cfg = _policy_of(args.checkpoint)
         task = MAP_SETS[suite].task if suite else ("crowd" if args.agents > 2 else "bottleneck")  # a --map too
-        check_policy_fits(cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}")
+        check_policy_fits(
+            cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}", cfg.model.observation
+        )
         name = method_name(cfg)
     with progress_bar(0, "render", unit="step") as bar:
         ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
@@ -372,7 +393,7 @@ def _analyze_memory(args: argparse.Namespace) -> int:
     from .tasks import check_policy_fits
 
     task = "crowd" if args.agents > 2 else "bottleneck"
-    check_policy_fits(cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}")
+    check_policy_fits(cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}", cfg.model.observation)
     with progress_bar(len(lengths) * args.seeds, "analyze-memory") as bar:
         summary = analyze_memory(policy, args.out, lengths=lengths, seeds=range(args.seeds), agents=args.agents,
                                  title=cfg.model.core.upper(), progress=bar)  # fmt: skip
@@ -630,6 +651,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=_sweep)
     models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
     models.set_defaults(func=_models)
+    fl = sub.add_parser("import-follower-lite", help="Follower's published FollowerLite weights (ONNX) as a checkpoint")
+    fl.add_argument("onnx", help="follower-lite.onnx (learn-to-follow's model/follower-lite; a copy in checkpoints/)")
+    fl.add_argument("--out", required=True, help="the checkpoint to write (.pt)")
+    fl.set_defaults(func=_import_follower_lite)
     return parser
 
 

@@ -21,8 +21,9 @@ import torch
 from .collisions import COLLISION_SYSTEMS, Moves
 from .layout import Layout
 from .metrics import episode_metrics
-from .observe import NEEDS_PATHS, OBSERVATIONS
+from .observe import NEEDS_PATHS, OBSERVATIONS, PLANNED
 from .paths import PathFields
+from .planner import FollowerPlanner
 from .rewards import NEEDS_PATHS as REWARD_NEEDS_PATHS
 from .rewards import REWARDS, RewardInputs
 
@@ -132,7 +133,10 @@ class GridEnv:
         self._rngs = self._streams(None)
         self.map_keys = [0] * B  # identifies each environment's map, for the path cache
         self._load(torch.arange(B), self.layouts)
-        needs_paths = observation in NEEDS_PATHS or reward in REWARD_NEEDS_PATHS
+        # Follower's planner where the observation shows its paths; the path rewards then pay for its
+        # waypoint. Otherwise shortest-path fields where the observation or the reward needs them.
+        self.planner = FollowerPlanner(self, **PLANNED[observation]) if observation in PLANNED else None
+        needs_paths = observation in NEEDS_PATHS or (reward in REWARD_NEEDS_PATHS and self.planner is None)
         self.paths: PathFields | None = PathFields(self) if needs_paths else None
 
     # -----------------------------------------------------------------------------------------
@@ -220,6 +224,8 @@ class GridEnv:
         if self.paths is not None:
             b, n = self.exists[ids].nonzero(as_tuple=True)
             self.paths.refresh(ids[b], n)
+        if self.planner is not None:
+            self.planner.reset(ids)
 
     def _new_episodes(self, mask: torch.Tensor) -> None:
         if self.layout_fn is not None:
@@ -277,7 +283,7 @@ class GridEnv:
         movers = active & (actions != 0)
         target = self.pos + self.moves[actions]
         target_is_obstacle = self.obstacles.gather(1, target) > 0
-        on_path = self.paths.step_target(self.pos) if self.paths is not None else None
+        on_path = self._next_on_path()
         moves = Moves(self.pos, target, movers, active, target_is_obstacle, self.occ, self._scratch, self.cells)
         moved, late_enter = self._resolve(moves)
         new_pos = torch.where(moved, target, self.pos)
@@ -309,6 +315,8 @@ class GridEnv:
             self._update_goal()
             if self.paths is not None:
                 self.paths.refresh(*arrived.nonzero(as_tuple=True))
+        if self.planner is not None:
+            self.planner.update()  # the plans the observation shows and the next step's reward pays for
 
         truncated = (self.t >= self.max_steps)[:, None] & self.exists
         done = truncated.any(1) | (terminated | ~self.exists).all(1)
@@ -325,6 +333,13 @@ class GridEnv:
                 obs[done] = self.observe()[done]
                 info["active"] = self.active
         return obs, reward, terminated, truncated, info
+
+    def _next_on_path(self) -> torch.Tensor | None:
+        """(B, N): the cell a step along the agent's path reaches: the planner's waypoint, or the next cell
+        of the shortest path; None where the engine keeps neither."""
+        if self.planner is not None:
+            return self.planner.waypoint.to(self.device)
+        return self.paths.step_target(self.pos) if self.paths is not None else None
 
     def _write_board(self, moved: torch.Tensor, late_enter: torch.Tensor, new_pos: torch.Tensor) -> None:
         """POGEMA's board after its index-ordered writes: a mover clears its old cell and marks its new

@@ -168,3 +168,51 @@ def other_goals_marker(env) -> torch.Tensor:
 
 OBSERVATIONS["srmt"] = srmt_observation
 NEEDS_PATHS = {"srmt"}
+
+
+def follower_observation(env, radius: int | None) -> torch.Tensor:
+    """Follower's observation (``planner.py``), two channels of radius ``radius`` (None: the engine's):
+
+    1. obstacles -1, free 0, +1 on the planner's path (from the agent's own cell until the path first
+       leaves the engine's window, then cut to ``radius``, as the published preprocessing does);
+    2. 1 on every cell holding an agent (POGEMA's board, the agent itself at the centre).
+    """
+    B, N, r = env.B, env.N, env.r
+    S = 2 * r + 1
+    planner = env.planner
+    W = env.W
+    path, valid = (
+        planner.path.to(env.device),
+        torch.arange(planner.L, device=env.device) < planner.path_len.to(env.device)[..., None],
+    )  # (B, N, L)
+    dr = path // W - (env.pos // W)[..., None] + r
+    dc = path % W - (env.pos % W)[..., None] + r
+    inside = valid & (dr >= 0) & (dr < S) & (dc >= 0) & (dc < S)
+    slot = torch.where(inside, dr * S + dc, S * S)  # S*S: a dump slot, cut off below
+    marks = torch.zeros(B, N, S * S + 1, device=env.device).scatter_(2, slot, 1.0)[..., : S * S]
+    obs = torch.stack([marks - gather_windows(env, 0, env.pos), gather_windows(env, 1, env.pos)], 2)
+    obs = obs.view(B, N, 2, S, S)
+    k = r - (r if radius is None else radius)
+    return obs[..., k : S - k, k : S - k].contiguous()
+
+
+# Observations that show Follower's planner paths: name -> the planner's settings (``FollowerPlanner``),
+# and the window radius each shows (None: the engine's).
+PLANNED = {
+    "follower": dict(static_cost=True, dynamic_cost=True),
+    "follower-r5": dict(static_cost=True, dynamic_cost=True),
+    "follower-plain": dict(static_cost=False, dynamic_cost=False),
+}
+PLANNED_RADIUS = {"follower": 3, "follower-r5": None, "follower-plain": 3}
+for _name, _radius in PLANNED_RADIUS.items():
+    OBSERVATIONS[_name] = functools.partial(follower_observation, radius=_radius)
+
+
+def observation_radius(observation: str, engine_radius: int) -> int:
+    """The window radius an observation shows on an engine of ``engine_radius``."""
+    radius = PLANNED_RADIUS.get(observation)
+    return engine_radius if radius is None else radius
+
+
+def observation_channels(observation: str) -> int:
+    return 2 if observation in PLANNED else 3

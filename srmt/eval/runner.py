@@ -9,8 +9,9 @@ import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
+from ..models.config import policy_observation
 from ..models.policy import NUM_ACTIONS, ActorCritic
-from ..tasks import ENGINE_SETTINGS, eval_env
+from ..tasks import ENGINE_SETTINGS, LIFELONG_SETTINGS, eval_env
 from ..threads import adapt_threads
 from .sampling import gumbel_noise
 from .suites import Case
@@ -120,13 +121,15 @@ def evaluate(
     greedy: bool = False,
     torch_seed: int = 0,
     device: str | torch.device = "cpu",
-    observation: str = "srmt",
+    observation: str | None = None,
     progress=None,
     finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
     """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline.
+    ``observation``: what the engine shows (None: what the policy was built for; srmt for scripted ones).
     ``progress`` (a tqdm bar) counts finished episodes; ``finished(index, metrics)`` hears of each case
     as its batch ends (so an interrupted evaluation can keep what is done)."""
+    observation = observation or (policy_observation(policy) if policy is not None else "srmt")
     out: list[dict[str, float] | None] = [None] * len(cases)
     for ids in _batches(cases):
         batch = [cases[i] for i in ids]
@@ -167,25 +170,17 @@ def evaluate_in_pogema(
     progress=None,
     finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
-    """Plays each case in a real ``pogema_v0`` environment: pogema moves the agents and reports the
-    metrics; our policy sees the SRMT observation computed from pogema's grid at every step (through
-    a one-environment mirror of our engine, so both backends share one observation code)."""
-    from pogema import GridConfig, pogema_v0
+    """Plays each case in a real ``pogema_v0`` environment: pogema moves the agents (and, lifelong, draws
+    their next goals) and reports the metrics; our policy sees its observation computed from pogema's
+    grid at every step (through a one-environment mirror of our engine, so both backends share one
+    observation code, Follower's planner included)."""
+    from pogema import pogema_v0
 
     results = []
     for case in cases:
-        mirror = eval_env([case])
-        mirror.reset()
-        layout = mirror.layouts[0]
-        gc = GridConfig(
-            map=layout.obstacles.astype(int).tolist(),
-            agents_xy=layout.starts.tolist(),
-            targets_xy=layout.goals[:, 0].tolist(),
-            max_episode_steps=case.max_steps,
-            seed=case.seed,
-            **ENGINE_SETTINGS,
-        )
-        env = pogema_v0(grid_config=gc)
+        mirror = eval_env([case], observation=policy_observation(policy))
+        mirror.reset()  # the mirror's planner plans the first step here; later steps after each sync
+        env = pogema_v0(grid_config=pogema_grid_config(case, mirror.layouts[0]))
         env.reset()
         seeds = torch.tensor([episode_seed(case, torch_seed)])
         act = policy_act_fn(policy, greedy, seeds)
@@ -193,7 +188,7 @@ def evaluate_in_pogema(
         reset = torch.ones(1, mirror.N, dtype=torch.bool)
         step = 0
         while True:
-            _sync_mirror(mirror, env.unwrapped.grid)
+            _sync_mirror(mirror, env.unwrapped.grid, plan=step > 0)
             actions, state = act(mirror.observe(), state, reset, mirror.active, step)
             _, _, terminated, truncated, infos = env.step(actions[0].tolist())
             step += 1
@@ -208,11 +203,37 @@ def evaluate_in_pogema(
     return results
 
 
-def _sync_mirror(mirror: GridEnv, grid) -> None:
-    """Copies pogema's positions, activity and agent board into a one-environment engine."""
+def pogema_grid_config(case: Case, layout):
+    """The ``GridConfig`` of a test case: the Bottleneck's map, starts and goals; a lifelong case's map
+    and environment seed, from which pogema draws the starts and goals ours replicate."""
+    from pogema import GridConfig
+
+    if not case.task.startswith("lifelong-"):
+        return GridConfig(map=layout.obstacles.astype(int).tolist(), agents_xy=layout.starts.tolist(),
+                          targets_xy=layout.goals[:, 0].tolist(), max_episode_steps=case.max_steps, seed=case.seed,
+                          **ENGINE_SETTINGS)  # fmt: skip
+    from ..tasks.benchmark_maps import WFI_WAREHOUSE, benchmark_map, to_ascii
+    from ..tasks.lifelong import LIFELONG_ENV_SEED, lifelong_map_name
+
+    if case.task == "lifelong-warehouse":  # one map; the case's seed is the environment's
+        grid, seed = WFI_WAREHOUSE, case.seed
+    else:  # the case's seed is the map's; every map has environment seed 0
+        name = lifelong_map_name(case.task.removeprefix("lifelong-"), case.seed)
+        grid, seed = to_ascii(benchmark_map(name)), LIFELONG_ENV_SEED
+    return GridConfig(map=grid, num_agents=case.agents, seed=seed, max_episode_steps=case.max_steps,
+                      **LIFELONG_SETTINGS)  # fmt: skip
+
+
+def _sync_mirror(mirror: GridEnv, grid, plan: bool) -> None:
+    """Copies pogema's positions, goals, activity and agent board into a one-environment engine; with
+    ``plan``, its planner (if any) then updates as the engine's own step would."""
     W = mirror.W
     pos = np.asarray(grid.positions_xy, dtype=np.int64)
     mirror.pos = torch.from_numpy(pos[:, 0] * W + pos[:, 1])[None]
+    goal = np.asarray(grid.finishes_xy, dtype=np.int64)
+    mirror.goal = torch.from_numpy(goal[:, 0] * W + goal[:, 1])[None]
     mirror.active = torch.tensor([[bool(grid.is_active[i]) for i in range(len(pos))]])
     board = np.asarray(grid.positions, dtype=np.float32).reshape(-1)
     mirror.board[0, : board.size] = torch.from_numpy(board)
+    if plan and mirror.planner is not None:
+        mirror.planner.update()

@@ -9,6 +9,10 @@ from dataclasses import dataclass, replace
 class ModelConfig:
     core: str = "srmt"
     """srmt | rmt | attention | gru | empty"""
+    observation: str = "srmt"
+    """what the network sees: srmt (shortest path, agents, others' goals; 3 channels) | follower (Follower's
+    planner path, agents; 2 channels, radius 3) | follower-r5 (the same at the engine's radius) |
+    follower-plain (its planner without congestion costs, radius 3); the follower ones on lifelong tasks"""
     obs_channels: int = 3
     obs_radius: int = 2
     """observation window is (2r+1)^2"""
@@ -16,6 +20,11 @@ class ModelConfig:
     encoder_blocks: int = 1
     hidden: int = 16
     """encoder output and transformer width"""
+    projection: bool = True
+    """a linear layer from the encoder's conv features to hidden (False: the features themselves, hidden =
+    filters x window cells; FollowerLite)"""
+    relu_skip: bool = False
+    """residual blocks add ReLU(x) rather than x (Sample Factory's block, FollowerLite's weights)"""
     heads: int = 4
     mlp_ratio: int = 4
     """the transformer MLP is mlp_ratio * hidden wide"""
@@ -41,7 +50,26 @@ MODEL_SIZES = {
     "lifelong-authors": ModelConfig(
         obs_radius=5, encoder_filters=64, encoder_blocks=8, hidden=512, heads=8, gru_hidden=512
     ),  # fmt: skip
+    # Follower's published FollowerLite: Follower's 2-channel observation at radius 3, 8 filters, one
+    # Sample Factory block, the heads straight off the 8 x 7 x 7 features; 3,678 parameters.
+    "follower-lite": ModelConfig(
+        core="empty",
+        observation="follower",
+        obs_channels=2,
+        obs_radius=3,
+        encoder_filters=8,
+        encoder_blocks=1,
+        hidden=392,
+        projection=False,
+        relu_skip=True,
+    ),  # fmt: skip
 }
+
+
+def policy_observation(policy) -> str:
+    """The observation a network (``ActorCritic``, QPLEX's or MAMBA's agent) was built for."""
+    cfg = getattr(policy, "model_cfg", None) or getattr(policy, "cfg", None)
+    return getattr(cfg, "observation", "srmt")
 
 
 def model_size(name: str, **overrides) -> ModelConfig:

@@ -38,6 +38,8 @@ def library(encoder) -> ctypes.CDLL | None:
 
 def usable(encoder, x: torch.Tensor) -> bool:
     """Whether ``encoder`` can run in C on float observations like ``x``."""
+    if encoder.proj is None or encoder.relu_skip:  # conv_encoder.c has the projection and plain skips only
+        return False
     sizes = _sizes(encoder)
     if not encoder.dense or x.device.type != "cpu" or x.dtype != torch.float32 or len(encoder.blocks) > MAX_BLOCKS:
         return False

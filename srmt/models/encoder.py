@@ -35,27 +35,40 @@ def dense_conv(conv: nn.Conv2d, x: torch.Tensor, taps: torch.Tensor) -> torch.Te
 
 
 class ResidualBlock(nn.Module):
-    """ReLU-Conv-ReLU-Conv plus the skip connection."""
+    """ReLU-Conv-ReLU-Conv plus the skip connection: of x, or with ``relu_skip`` of ReLU(x) (Sample
+    Factory's block, whose in-place first ReLU also rewrites the skip: FollowerLite's weights)."""
 
-    def __init__(self, channels: int):
+    def __init__(self, channels: int, relu_skip: bool = False):
         super().__init__()
         self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
         self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.relu_skip = relu_skip
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.conv2(torch.relu(self.conv1(torch.relu(x))))
+        a = torch.relu(x)
+        return (a if self.relu_skip else x) + self.conv2(torch.relu(self.conv1(a)))
 
     def dense(self, x: torch.Tensor, taps: torch.Tensor) -> torch.Tensor:
-        return x + dense_conv(self.conv2, torch.relu(dense_conv(self.conv1, torch.relu(x), taps)), taps)
+        a = torch.relu(x)
+        return (a if self.relu_skip else x) + dense_conv(self.conv2, torch.relu(dense_conv(self.conv1, a, taps)), taps)
 
 
 class SpatialEncoder(nn.Module):
-    def __init__(self, in_channels: int, filters: int, blocks: int, window: int, out_dim: int):
+    """``projection`` False: the flattened ReLU'd features are the output (``out_dim`` must then be
+    filters x window cells), as FollowerLite's heads read them."""
+
+    def __init__(self, in_channels: int, filters: int, blocks: int, window: int, out_dim: int,
+                 projection: bool = True, relu_skip: bool = False):  # fmt: skip
         super().__init__()
         self.stem = nn.Conv2d(in_channels, filters, 3, padding=1)
-        self.blocks = nn.Sequential(*[ResidualBlock(filters) for _ in range(blocks)])
+        self.blocks = nn.Sequential(*[ResidualBlock(filters, relu_skip) for _ in range(blocks)])
         self.window = window
-        self.proj = nn.Linear(filters * window * window, out_dim)
+        self.relu_skip = relu_skip
+        features = filters * window * window
+        if not projection and out_dim != features:
+            raise ValueError(f"hidden: without a projection the encoder gives {features} features, got {out_dim}")
+        self.proj = nn.Linear(features, out_dim) if projection else None
+        self.out_dim = out_dim
         self.dense = max(in_channels, filters) * window * window <= DENSE_CONV_MAX_FEATURES
         if self.dense:
             self.register_buffer("taps", conv_taps(window), persistent=False)
@@ -65,11 +78,14 @@ class SpatialEncoder(nn.Module):
         lead = obs.shape[:-3]
         x = obs.reshape(-1, *obs.shape[-3:]).float()
         if conv_encoder.usable(self, x):
-            return conv_encoder.encode(self, x).reshape(*lead, self.proj.out_features)
+            return conv_encoder.encode(self, x).reshape(*lead, self.out_dim)
         if self.dense:
             x = dense_conv(self.stem, x.flatten(1), self.taps)  # (M, filters*S*S)
             for block in self.blocks:
                 x = block.dense(x, self.taps)
         else:
             x = self.blocks(self.stem(x)).flatten(1)  # (M, filters*S*S)
-        return torch.relu(self.proj(torch.relu(x))).reshape(*lead, self.proj.out_features)
+        x = torch.relu(x)
+        if self.proj is not None:
+            x = torch.relu(self.proj(x))
+        return x.reshape(*lead, self.out_dim)

@@ -27,7 +27,8 @@ class ActorCritic(nn.Module):
         super().__init__()
         self.cfg = cfg
         window = 2 * cfg.obs_radius + 1
-        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, window, cfg.hidden)
+        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, window, cfg.hidden,
+                                      projection=cfg.projection, relu_skip=cfg.relu_skip)  # fmt: skip
         self.core = make_core(cfg)
         self.actor = nn.Linear(self.core.out_dim, NUM_ACTIONS)
         self.critic = nn.Linear(self.core.out_dim, 1)

@@ -22,7 +22,7 @@ from ..models.policy import ActorCritic
 from ..progress import duration
 from ..runfolder import Interrupted, prepare_run_folder, stop_signals
 from ..runlog import RunLog
-from ..tasks import make_train_env, task_radius, train_map_cases
+from ..tasks import check_observation, make_train_env, train_map_cases
 from ..threads import adapt_threads, set_threads, threads_per_job
 from .gae import gae
 from .loss import ppo_loss
@@ -83,9 +83,7 @@ class Trainer:
                     raise ValueError(f"resume: the run in {self.out} was made with {name}={getattr(saved, name)}, "
                                      f"not {getattr(cfg, name)}")  # fmt: skip
         self.cfg = cfg
-        radius = task_radius(cfg.task)
-        if cfg.model.obs_radius != radius:
-            raise ValueError(f"obs_radius: the {cfg.task} task observes radius {radius}, got {cfg.model.obs_radius}")
+        check_observation(cfg.task, cfg.model)
         # Processes of one machine share its cores: a fixed split, unless the user chose a count.
         set_threads(cfg.threads or (threads_per_job(ctx.local_world) if ctx.active else 0))
         torch.manual_seed(cfg.seed)

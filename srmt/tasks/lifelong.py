@@ -76,6 +76,7 @@ def lifelong_train_env(
     task: str = "lifelong-mazes",
     agents: int = 64,
     reward: str = "follower",
+    observation: str = "srmt",
     seed: int = 0,
     episode_steps: int = TRAIN_EPISODE_STEPS,
     device: str | torch.device = "cpu",
@@ -83,7 +84,8 @@ def lifelong_train_env(
 ) -> GridEnv:
     """Lifelong training on the benchmark's training maps (``training-mazes`` or ``training-random``):
     every episode a random training map with fresh POGEMA starts and goal sequences for ``agents``
-    agents, on a 21 x 21 canvas (the largest map)."""
+    agents, on a 21 x 21 canvas (the largest map). ``observation``: srmt (shortest paths) or one of Follower's
+    (``follower``: its planner's paths, radius 3; see ``envs/observe.py``)."""
     from .benchmark_maps import SETS
 
     seeds = list(SETS["training-" + task.removeprefix("lifelong-")][1])
@@ -92,6 +94,6 @@ def lifelong_train_env(
         return lifelong_layout(task.removeprefix("lifelong-"), int(rng.choice(seeds)), agents, episode_steps)
 
     rngs = [np.random.default_rng([seed, env_offset + b]) for b in range(num_envs)]
-    return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation="srmt",
+    return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation=observation,
                    device=device, env_offset=env_offset, canvas_shape=(21, 21), num_agents=agents,
                    **LIFELONG_SETTINGS)  # fmt: skip

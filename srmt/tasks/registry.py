@@ -47,7 +47,8 @@ TASKS = ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random")
 __all__ = [  # the tasks' names that the rest of srmt uses, in one place (through ``srmt.tasks``)
     "CROWD_TEST_AGENTS", "CROWD_TEST_LENGTHS", "CROWD_TRAIN_AGENTS", "ENGINE_SETTINGS", "INSTANCES", "LIFELONG_AGENTS",
     "LIFELONG_SETTINGS", "MAP_SETS", "QUICK_LENGTHS", "TASKS", "TEST_LENGTHS", "TEST_SEEDS", "TRAIN_EPISODE_STEPS",
-    "TRAIN_LENGTHS", "Case", "MapSet", "bottleneck_layout", "bottleneck_train_env", "case_layout", "check_policy_fits",
+    "TRAIN_LENGTHS", "Case", "MapSet", "bottleneck_layout", "bottleneck_train_env", "case_layout", "check_observation",
+    "check_policy_fits",
     "corridor_train_env",
     "crowd_episode_steps", "crowd_layout", "crowd_train_env", "engine_settings", "eval_env", "lifelong_layout",
     "lifelong_train_env", "make_train_env", "map_set", "suite_name", "task_radius", "test_episode_steps",
@@ -69,18 +70,45 @@ def engine_settings(task: str) -> dict:
     return LIFELONG_SETTINGS if task.startswith("lifelong-") else ENGINE_SETTINGS
 
 
-def task_radius(task: str) -> int:
-    """The observation radius a task's policies see."""
-    return engine_settings(task)["obs_radius"]
+def task_radius(task: str, observation: str = "srmt") -> int:
+    """The observation radius a task's policies see (Follower's observations: their own, e.g. 3)."""
+    from ..envs.observe import observation_radius
+
+    return observation_radius(observation, engine_settings(task)["obs_radius"])
 
 
-def check_policy_fits(trained_task: str, obs_radius: int, tasks: Sequence[str], what: str) -> None:
+def check_observation(task: str, model) -> None:
+    """One-line errors where a network (``ModelConfig``) cannot see a task's observation."""
+    from ..envs.observe import OBSERVATIONS, PLANNED, observation_channels
+
+    obs = model.observation
+    if obs not in OBSERVATIONS or obs == "pogema":
+        valid = [name for name in OBSERVATIONS if name != "pogema"]
+        raise ValueError(f"observation: unknown value {obs!r}; valid: {', '.join(valid)}")
+    if obs in PLANNED and not task.startswith("lifelong-"):
+        raise ValueError(f"observation: {obs} (Follower's planner) is for the lifelong tasks, not {task}")
+    radius = task_radius(task, obs)
+    if model.obs_radius != radius:
+        raise ValueError(f"obs_radius: the {_described(task, obs)} observes radius {radius}, got {model.obs_radius}")
+    if model.obs_channels != observation_channels(obs):
+        raise ValueError(f"obs_channels: the {obs} observation has {observation_channels(obs)} channels, "
+                         f"got {model.obs_channels}")  # fmt: skip
+
+
+def _described(task: str, observation: str) -> str:
+    return f"{task} task" + (f" with the {observation} observation" if observation != "srmt" else "")
+
+
+def check_policy_fits(trained_task: str, obs_radius: int, tasks: Sequence[str], what: str,
+                      observation: str = "srmt") -> None:  # fmt: skip
     """Refuses, before any episode runs, a policy trained on ``trained_task`` with ``obs_radius`` for
     tasks whose engine settings (collisions, what happens at a goal) or observation radius differ;
     the error names the suites that do fit."""
 
     def fits(task: str) -> bool:
-        return engine_settings(task) == engine_settings(trained_task) and task_radius(task) == obs_radius
+        same = engine_settings(task) == engine_settings(trained_task)
+        return same and task_radius(task, observation) == obs_radius and (observation == "srmt" or
+                                                                         task.startswith("lifelong-"))  # fmt: skip
 
     for task in sorted(set(tasks)):
         if not fits(task):
@@ -192,5 +220,6 @@ def make_train_env(cfg, device: str | torch.device = "cpu", rank: int = 0, world
                                   env_offset=offset)  # fmt: skip
     if cfg.task.startswith("lifelong-"):
         return lifelong_train_env(per_rank, task=cfg.task, agents=cfg.agents, reward=cfg.reward, seed=cfg.seed,
-                                  episode_steps=cfg.episode_steps, device=device, env_offset=offset)  # fmt: skip
+                                  observation=cfg.model.observation, episode_steps=cfg.episode_steps, device=device,
+                                  env_offset=offset)  # fmt: skip
     raise ValueError(f"task: unknown name {cfg.task!r}; valid: {', '.join(TASKS)}")
