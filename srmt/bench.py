@@ -250,3 +250,41 @@ def run_train_bench(
     if as_json:
         print(json.dumps({**_header("train", device, load, preset=preset_name), "results": results}))
     return results
+
+
+PLANNER_OBSERVATIONS = ("pogema", "srmt", "follower-plain", "follower")
+
+
+def run_planner_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = False, load: int = 0,
+                      envs: int = 32, agents: int = 64) -> list[dict]:  # fmt: skip
+    """The lifelong training engine (``envs`` training mazes x ``agents``, soft, restart, radius 5) stepped
+    under random actions with each observation: what Follower's planner costs per step beside POGEMA's
+    plain observation and SRMT's shortest paths. ``planner_update`` is the planner's update alone."""
+    from .tasks.lifelong import lifelong_train_env
+
+    results = []
+    for observation in PLANNER_OBSERVATIONS:
+        env = lifelong_train_env(envs, agents=agents, observation=observation, reward="follower", seed=0,
+                                 device=device)  # fmt: skip
+        env.reset(seed=0)
+        gen = torch.Generator(device=device).manual_seed(0)
+
+        def step(env=env, gen=gen):
+            env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=device))
+
+        rate = calls_per_second(step, seconds, warmup=5, windows=WINDOWS) * env.B * env.N
+        row = {"observation": observation, "engine_agent_steps_per_s": round(rate)}
+        if env.planner is not None:
+            plan = calls_per_second(env.planner.update, seconds, warmup=2, windows=WINDOWS) * env.B * env.N
+            row["planner_update_agent_steps_per_s"] = round(plan)
+            row["planner_us_per_agent_step"] = round(1e6 / plan, 2)
+        results.append(row)
+        if not as_json:
+            extra = ""
+            if env.planner is not None:
+                extra = (f"   planner alone {row['planner_update_agent_steps_per_s']:>10,} agent-steps/s "
+                         f"({row['planner_us_per_agent_step']} us each)")  # fmt: skip
+            print(f"{observation:<16} engine step {rate:>10,.0f} agent-steps/s{extra}", flush=True)
+    if as_json:
+        print(json.dumps({**_header("planner", device, load, envs=envs, agents=agents), "results": results}))
+    return results

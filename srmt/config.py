@@ -179,6 +179,18 @@ PRESETS["lifelong-mazes-small"] = TrainConfig(
     task="lifelong-mazes", reward="follower", num_envs=16, episode_steps=512, lr=3e-4, lr_max=1e-3, minibatches=4,
     normalize_advantages=False, entropy_coef=0.002, eval_every=50, eval_seeds=1, model=MODEL_SIZES["lifelong"],
 )  # fmt: skip
+# FollowerLite's training (learn-to-follow's model/follower-lite/config.json) on our lifelong task: Follower's
+# observation and reward, its network, its PPO settings (gamma 0.9716, lr 1.3347e-4 adaptive on KL 0.008,
+# entropy 0.01566, clip 0.2, value clip 1, grad norm 4, one epoch, normalised advantages) and its batch of
+# 16384 agent-steps per gradient step (32 environments x 64 agents x 8 steps), for its 20,447,232 agent-steps.
+# Not carried over: its LAMB optimiser (ours is Adam), its 128-256 agents per environment on its own mazes,
+# and its priority collisions in training (ours: the benchmark's training mazes, 64 agents, soft).
+PRESETS["follower-lite"] = TrainConfig(
+    task="lifelong-mazes", reward="follower", num_envs=32, agents=64, episode_steps=512, rollout=8,
+    total_steps=20_447_232, lr=1.3347456146776084e-4, target_kl=0.008, gamma=0.9716217557830402,
+    entropy_coef=0.01565534270884748, eval_every=100, eval_seeds=1, checkpoint_every=50,
+    model=MODEL_SIZES["follower-lite"],
+)  # fmt: skip
 PRESETS["lifelong-mazes-authors"] = replace(
     PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000, model=MODEL_SIZES["lifelong-authors"]
 )

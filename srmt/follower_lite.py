@@ -35,11 +35,10 @@ PUBLISHED_AGENT_STEPS = 20_447_232
 
 
 def follower_lite_config() -> TrainConfig:
-    """FollowerLite's setting as a ``TrainConfig`` of ours (what ``FollowerLite-ours`` trains with)."""
-    return TrainConfig(task="lifelong-mazes", reward="follower", episode_steps=512,
-                       gamma=0.9716217557830402, lr=1.3347456146776084e-4, target_kl=0.008,
-                       entropy_coef=0.01565534270884748, rollout=8, total_steps=PUBLISHED_AGENT_STEPS,
-                       model=model_size("follower-lite"))  # fmt: skip
+    """FollowerLite's setting as a ``TrainConfig`` of ours: the ``follower-lite`` preset."""
+    from .config import preset
+
+    return preset("follower-lite")
 
 
 def read_onnx_weights(path: str | Path) -> dict[str, np.ndarray]:

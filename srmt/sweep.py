@@ -33,8 +33,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .config import TrainConfig, preset
+from .models.config import MODEL_SIZES
 
-REGIMES = ("ours", "paper", "crowd", "lifelong", "smoke")
+REGIMES = ("ours", "paper", "crowd", "lifelong", "follower", "smoke")
+LIFELONG_REGIMES = ("lifelong", "follower")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
@@ -42,6 +44,9 @@ REGIME_DOCS = {
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
     "follower, no early stop), tested on lifelong-mazes (the 128 validation mazes, 8-64 agents)",
+    "follower": "the follower-lite preset (FollowerLite's training: Follower's observation, reward and PPO settings, "
+    "64 agents on the training mazes, 20,447,232 agent-steps); core empty is FollowerLite's network "
+    "(FollowerLite-ours), the other cores the lifelong size on Follower's observation; tested on lifelong-mazes",
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
@@ -57,7 +62,8 @@ EVAL_EVERY_AGENT_STEPS = 409_600
 LIFELONG_EVAL_EVERY_AGENT_STEPS = 2_048_000
 # The test suite of each regime, and for the smoke regime (which only tests the runner) the corridor
 # lengths of a custom suite instead of the 580 test episodes.
-TEST_SUITES = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None), "lifelong": ("lifelong-mazes", None)}
+TEST_SUITES = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None), "lifelong": ("lifelong-mazes", None),
+               "follower": ("lifelong-mazes", None)}  # fmt: skip
 TOTAL_STEPS = 20_000_000
 # How often the running runs' newest checkpoints are copied into out/inflight: every blob committed
 # stays in every clone, so often enough that a lost machine costs at most half an hour of training.
@@ -78,7 +84,10 @@ class RunSpec:
 
     @property
     def algorithm(self) -> str:
-        """The method's name in records and tables: the core, and the regime unless it is ours."""
+        """The method's name in records and tables: the core, and the regime unless it is ours (FollowerLite's
+        network trained by us: FollowerLite-ours)."""
+        if self.regime == "follower" and self.core == "empty":
+            return "FollowerLite-ours"
         return self.core.upper() if self.regime == "ours" else f"{self.core.upper()}-{self.regime}"
 
 
@@ -92,15 +101,26 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
         return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps, model=model)
     if spec.regime not in REGIMES:
         raise ValueError(f"regimes: unknown name {spec.regime!r}; valid: {', '.join(REGIMES)}")
-    if (spec.regime == "lifelong") != (spec.reward == "follower"):
+    if (spec.regime in LIFELONG_REGIMES) != (spec.reward == "follower"):
         raise ValueError(f"rewards: {spec.reward!r} in the {spec.regime} regime; lifelong runs train with the "
                          "follower reward, and only they do")  # fmt: skip
-    if spec.regime == "lifelong":
+    if spec.regime in LIFELONG_REGIMES:
         if baseline:
-            raise ValueError(f"cores: {spec.core} has no lifelong preset; the lifelong regime trains the PPO cores")
-        base = preset("lifelong-mazes-small")
-        cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS,
-                      model=replace(base.model, core=spec.core))  # fmt: skip
+            raise ValueError(f"cores: {spec.core} has no lifelong preset; the {spec.regime} regime trains PPO's cores")
+        if spec.regime == "follower":
+            base = preset("follower-lite")
+            model = (
+                base.model
+                if spec.core == "empty"
+                else replace(
+                    MODEL_SIZES["lifelong"], core=spec.core, observation="follower", obs_radius=3, obs_channels=2
+                )
+            )
+            steps = total_steps or base.total_steps
+        else:
+            base = preset("lifelong-mazes-small")
+            model, steps = replace(base.model, core=spec.core), total_steps or TOTAL_STEPS
+        cfg = replace(base, seed=spec.seed, threads=threads, total_steps=steps, model=model)
         every = max(1, round(LIFELONG_EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * cfg.agents * cfg.rollout)))
         return replace(cfg, eval_every=every, stop_when_solved=0)  # no CSR: nothing is ever "solved"
     if baseline:  # one configuration of the baseline; the regime decides the task and the instances
@@ -162,6 +182,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     eval_s = time.perf_counter() - start
     records = case_records(cases, results, algorithm=spec.algorithm, suite=suite, greedy=False, backend="srmt",
                            reward=spec.reward, train_seed=spec.seed, core=spec.core, regime=spec.regime,
+                           observation=cfg.model.observation, algo=cfg.algo,
                            checkpoint=f"{spec.name}/{best.name}")  # fmt: skip
     write_results(records, out / "records" / f"{spec.name}.json.gz", indent=None, csv_too=False)
     curve = learning_curve(folder)

@@ -221,3 +221,24 @@ def test_check_observation_refuses_what_a_network_cannot_see(model, message):
     task = "bottleneck" if "lifelong" in message else "lifelong-mazes"
     with pytest.raises(ValueError, match=message):
         check_observation(task, ModelConfig(**model))
+
+
+def test_follower_lite_preset_trains_and_its_checkpoint_plays_with_its_observation(tmp_path):
+    """A few PPO updates of FollowerLite's network on Follower's observation; the checkpoint then evaluates
+    with that observation (not the default srmt one) and its records say so."""
+    from dataclasses import replace
+
+    from srmt.checkpoint import list_checkpoints, load_checkpoint
+    from srmt.config import preset
+    from srmt.eval.runner import evaluate
+    from srmt.tasks import Case
+    from srmt.training import policy_from_checkpoint, train
+
+    cfg = replace(preset("follower-lite"), num_envs=2, agents=8, total_steps=2 * 8 * 8 * 3, eval_every=0, threads=1,
+                  checkpoint_every=1)  # fmt: skip
+    train(cfg, tmp_path / "run", progress=False)
+    ckpt = load_checkpoint(list_checkpoints(tmp_path / "run" / "checkpoints")[-1])
+    policy, saved = policy_from_checkpoint(ckpt)
+    assert saved.model.observation == "follower" and ckpt["agent_steps"] >= cfg.total_steps
+    result = evaluate([Case(0, 1, 16, 8, "lifelong-mazes")], policy)[0]
+    assert result["avg_throughput"] >= 0.0

@@ -14,6 +14,7 @@ from conftest import srmt
 
 from srmt.config import preset
 from srmt.eval.results import load_json
+from srmt.models.config import MODEL_SIZES
 from srmt.sweep import RunSpec, grid, regime_config
 
 SWEEP = ["sweep", "--regimes", "smoke", "--cores", "srmt,gru", "--rewards", "sparse", "--seeds", "1,2", "--jobs", "2",
@@ -50,6 +51,19 @@ def test_lifelong_regime_trains_the_cpu_preset_with_the_follower_reward_only():
                 RunSpec("lifelong", "follower", "qplex", 1)):  # fmt: skip
         with pytest.raises(ValueError, match="rewards|cores"):
             regime_config(bad)
+
+
+def test_follower_regime_trains_followerlite_and_the_cores_on_followers_observation():
+    lite = regime_config(RunSpec("follower", "follower", "empty", 3))
+    assert lite.model == MODEL_SIZES["follower-lite"] and lite.total_steps == 20_447_232 and lite.seed == 3
+    assert lite.num_envs * lite.agents * lite.rollout == 16_384  # FollowerLite's batch per gradient step
+    assert RunSpec("follower", "follower", "empty", 3).algorithm == "FollowerLite-ours"
+    srmt_cfg = regime_config(RunSpec("follower", "follower", "srmt", 1))
+    assert (srmt_cfg.model.core, srmt_cfg.model.observation, srmt_cfg.model.obs_radius) == ("srmt", "follower", 3)
+    assert srmt_cfg.model.hidden == MODEL_SIZES["lifelong"].hidden
+    assert RunSpec("follower", "follower", "srmt", 1).algorithm == "SRMT-follower"
+    with pytest.raises(ValueError, match="rewards"):
+        regime_config(RunSpec("follower", "sparse", "empty", 1))
 
 
 def test_dry_run_prints_the_grid_and_an_estimate(tmp_path):
