@@ -138,6 +138,7 @@ def check_writable(path: Path, what: str, is_dir: bool = True) -> None:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    import dataclasses
     import functools
     import time
 
@@ -148,7 +149,7 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.suites import narrow_cases, parse_indices, parse_lengths, suite_cases
     from .ppo.trainer import resolve_device
     from .progress import progress_bar
-    from .tasks import check_policy_fits, suite_name
+    from .tasks import check_observation, check_policy_fits, suite_name
     from .training import method_name, policy_from_checkpoint
 
     if args.lengths and args.suite:
@@ -171,17 +172,17 @@ def _eval(args: argparse.Namespace) -> int:
     for what in args.checkpoint or []:
         data = load_checkpoint(what, device)
         policy, cfg = policy_from_checkpoint(data, device)
-        check_policy_fits(
-            cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}", cfg.model.observation
-        )
-        meta = dict(
-            reward=cfg.reward,
-            train_seed=cfg.seed,
-            checkpoint=data["path"],
-            core=method_name(cfg).lower(),
-            observation=cfg.model.observation,
-            algo=cfg.algo,
-        )
+        observation = args.observation or cfg.model.observation
+        if args.observation:  # another observation (another planner setting, say): the network must fit it
+            for task in sorted({c.task for c in cases}):
+                try:
+                    check_observation(task, dataclasses.replace(cfg.model, observation=args.observation))
+                except ValueError as err:
+                    raise ValueError(f"observation: checkpoint {data['path']} cannot see it: {err}") from None
+        check_policy_fits(cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}",
+                          observation)  # fmt: skip
+        meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower(),
+                    observation=observation, algo=cfg.algo)  # fmt: skip
         jobs.append((what, args.algorithm or method_name(cfg), policy, meta))
     names = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}
     jobs += [(what, names.get(what, what), None, {}) for what in args.scripted or []]
@@ -204,10 +205,12 @@ def _eval(args: argparse.Namespace) -> int:
                                             progress=bar, finished=keep)  # fmt: skip
                 elif args.backend == "pogema":
                     run = functools.partial(evaluate_in_pogema, policy=policy, greedy=args.greedy,
-                                            torch_seed=args.torch_seed, progress=bar, finished=keep)  # fmt: skip
+                                            torch_seed=args.torch_seed, observation=meta["observation"], progress=bar,
+                                            finished=keep)  # fmt: skip
                 else:
                     run = functools.partial(evaluate, policy=policy, greedy=args.greedy, torch_seed=args.torch_seed,
-                                            device=device, progress=bar, finished=keep)  # fmt: skip
+                                            device=device, observation=meta["observation"], progress=bar,
+                                            finished=keep)  # fmt: skip
                 results = distributed.map_sharded(run, cases, ctx)
             records += case_records(cases, results, algorithm=name, **fields, **meta)
             done = {}
@@ -553,6 +556,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--maps", help="only these maps, e.g. 0-15 or 3,7 (lifelong: the validation map, warehouse: the "
                     "instance; Bottleneck: the test seed)")  # fmt: skip
     ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
+    ev.add_argument("--observation", help="what the policies see instead of what they were trained on, e.g. "
+                    "follower-plain (Follower's planner without congestion costs) for a follower policy")  # fmt: skip
     ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")
     ev.add_argument("--backend", choices=["srmt", "pogema"], default="srmt", help="engine that runs the episodes")
     ev.add_argument("--algorithm", help="name for the records (default: the core's name)")

@@ -167,6 +167,7 @@ def evaluate_in_pogema(
     *,
     greedy: bool = False,
     torch_seed: int = 0,
+    observation: str | None = None,
     progress=None,
     finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
@@ -178,7 +179,7 @@ def evaluate_in_pogema(
 
     results = []
     for case in cases:
-        mirror = eval_env([case], observation=policy_observation(policy))
+        mirror = eval_env([case], observation=observation or policy_observation(policy))
         mirror.reset()  # the mirror's planner plans the first step here; later steps after each sync
         env = pogema_v0(grid_config=pogema_grid_config(case, mirror.layouts[0]))
         env.reset()

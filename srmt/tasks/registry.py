@@ -114,9 +114,12 @@ def check_policy_fits(trained_task: str, obs_radius: int, tasks: Sequence[str], 
         if not fits(task):
             s = engine_settings(task)
             good = [name for name, ms in MAP_SETS.items() if fits(ms.task)]
-            raise ValueError(f"{what}: trained on {trained_task} with observation radius {obs_radius}, it cannot play "
-                             f"{task} (radius {s['obs_radius']}, {s['collision_system']} collisions, {s['on_target']} "
-                             f"at goals); it fits {', '.join(good) or 'no suite of srmt'}")  # fmt: skip
+            seen = f"the {observation} observation at radius" if observation != "srmt" else "observation radius"
+            raise ValueError(
+                f"{what}: trained on {trained_task} with {seen} {obs_radius}, it cannot play {task} "
+                f"(radius {task_radius(task, observation)}, {s['collision_system']} collisions, "
+                f"{s['on_target']} at goals); it fits {', '.join(good) or 'no suite of srmt'}"
+            )
 
 
 @dataclass(frozen=True)
