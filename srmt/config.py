@@ -324,5 +324,15 @@ def config_from_args(base: TrainConfig, args: argparse.Namespace) -> TrainConfig
         value = getattr(args, f.name, None)
         if value is not None:
             given[cls][f.name] = value
+    model = given[ModelConfig]
+    if "observation" in model and model["observation"] != base.model.observation:
+        # A new observation brings its window and channels unless they are given too (--observation follower:
+        # radius 3, 2 channels), so one flag switches a preset's network to it.
+        from .envs.observe import observation_channels
+        from .tasks import task_radius
+
+        task = given[TrainConfig].get("task", base.task)
+        model.setdefault("obs_channels", observation_channels(model["observation"]))
+        model.setdefault("obs_radius", task_radius(task, model["observation"]))
     nested = {name: replace(getattr(base, name), **given[cls]) for name, cls in NESTED.items()}
     return replace(base, **given[TrainConfig], **nested)

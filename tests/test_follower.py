@@ -242,3 +242,18 @@ def test_follower_lite_preset_trains_and_its_checkpoint_plays_with_its_observati
     assert saved.model.observation == "follower" and ckpt["agent_steps"] >= cfg.total_steps
     result = evaluate([Case(0, 1, 16, 8, "lifelong-mazes")], policy)[0]
     assert result["avg_throughput"] >= 0.0
+
+
+def test_one_observation_flag_switches_a_presets_network_to_it():
+    from srmt.cli import build_parser
+    from srmt.config import config_from_args, preset
+
+    def parsed(*flags):
+        return config_from_args(preset("lifelong-mazes-small"), build_parser().parse_args(["train", *flags]))
+
+    cfg = parsed("--observation", "follower")
+    assert (cfg.model.observation, cfg.model.obs_radius, cfg.model.obs_channels) == ("follower", 3, 2)
+    cfg = parsed("--observation", "follower-r5")
+    assert (cfg.model.obs_radius, cfg.model.obs_channels) == (5, 2)
+    assert parsed("--observation", "follower", "--obs-radius", "4").model.obs_radius == 4  # given: kept
+    assert parsed().model == preset("lifelong-mazes-small").model
