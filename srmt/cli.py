@@ -50,15 +50,16 @@ def _import_follower_lite(args: argparse.Namespace) -> int:
 
 
 def _models(args: argparse.Namespace) -> int:
-    """Parameter counts of every core at both model sizes."""
+    """Parameter counts of every core at every model size (a size that is one published network: its core only)."""
     from .models import CORES, ActorCritic
-    from .models.config import MODEL_SIZES, model_size
+    from .models.config import FIXED_CORE_SIZES, MODEL_SIZES, model_size
     from .models.policy import parameter_count
 
     print(f"{'core':<10}" + "".join(f"{size:>18}" for size in MODEL_SIZES))
     for core in CORES:
-        counts = [parameter_count(ActorCritic(model_size(size, core=core))) for size in MODEL_SIZES]
-        print(f"{core:<10}" + "".join(f"{c:>18,}" for c in counts))
+        counts = [f"{parameter_count(ActorCritic(model_size(size, core=core))):,}"
+                  if FIXED_CORE_SIZES.get(size, core) == core else "-" for size in MODEL_SIZES]  # fmt: skip
+        print(f"{core:<10}" + "".join(f"{c:>18}" for c in counts))
     return 0
 
 
@@ -655,7 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
         "of the ours regime to DIR/<core>-<reward>.pt (best by training-map evaluation)",
     )
     sw.set_defaults(func=_sweep)
-    models = sub.add_parser("models", help="parameter counts of every core at both model sizes")
+    models = sub.add_parser("models", help="parameter counts of every core at every model size")
     models.set_defaults(func=_models)
     fl = sub.add_parser("import-follower-lite", help="Follower's published FollowerLite weights (ONNX) as a checkpoint")
     fl.add_argument("onnx", help="follower-lite.onnx (learn-to-follow's model/follower-lite; a copy in checkpoints/)")

@@ -66,6 +66,10 @@ MODEL_SIZES = {
 }
 
 
+# Sizes that are one published network, not a width for any core: FollowerLite is Empty's.
+FIXED_CORE_SIZES = {"follower-lite": "empty"}
+
+
 def policy_observation(policy) -> str:
     """The observation a network (``ActorCritic``, QPLEX's or MAMBA's agent) was built for."""
     cfg = getattr(policy, "model_cfg", None) or getattr(policy, "cfg", None)
