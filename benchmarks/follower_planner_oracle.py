@@ -24,8 +24,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from srmt.bench import random_run
 from srmt.envs.planner import window_prefix
 from srmt.tasks.lifelong import lifelong_train_env
 
@@ -48,14 +48,9 @@ def build_published(checkout: Path, where: Path):
 
 
 def engine_run(num_envs: int, agents: int, steps: int, seed: int):
-    """Our engine with the planner, random actions from a seeded generator: yields after each update."""
+    """Our engine with the planner under seeded random actions (the run the test replays)."""
     env = lifelong_train_env(num_envs, agents=agents, observation="follower", seed=seed)
-    env.reset(seed=seed)
-    gen = torch.Generator().manual_seed(seed)
-    yield env
-    for _ in range(steps):
-        env.step(torch.randint(0, 5, (env.B, env.N), generator=gen))
-        yield env
+    return random_run(env, steps, seed)
 
 
 def compare(published, record: Path | None) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,6 +102,17 @@ def bench_pogema(cfg: EnvBenchConfig, seconds: float, steps: int = 128) -> float
             env.reset()
 
     return calls_per_second(step, seconds, warmup=0, windows=WINDOWS) * n_agents
+
+
+def random_run(env: GridEnv, steps: int, seed: int) -> Iterator[GridEnv]:
+    """``env`` reset with ``seed``, then ``steps`` steps of uniformly random actions from a generator seeded
+    with ``seed``: yields the engine after the reset and after every step (benchmarks and recordings)."""
+    env.reset(seed=seed)
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    yield env
+    for _ in range(steps):
+        env.step(torch.randint(0, 5, (env.B, env.N), generator=gen, device=env.device))
+        yield env
 
 
 def resident_mb() -> float | None:

@@ -14,6 +14,7 @@ import pytest
 import torch
 from conftest import ROOT
 
+from srmt.bench import random_run
 from srmt.envs import planner as P
 from srmt.envs.grid import GridEnv
 from srmt.envs.layout import make_layout
@@ -28,15 +29,10 @@ def _load(name: str) -> dict:
 
 
 def _random_run(num_envs: int, agents: int, steps: int, seed: int, **kw):
-    """Our engine with Follower's observation under seeded random actions; yields after every update
-    (the recording of benchmarks/follower_planner_oracle.py is of this run)."""
+    """Our engine with Follower's observation under seeded random actions (the recording of
+    benchmarks/follower_planner_oracle.py is of this run)."""
     env = lifelong_train_env(num_envs, agents=agents, observation="follower", seed=seed, **kw)
-    env.reset(seed=seed)
-    gen = torch.Generator().manual_seed(seed)
-    yield env
-    for _ in range(steps):
-        env.step(torch.randint(0, 5, (env.B, env.N), generator=gen))
-        yield env
+    return random_run(env, steps, seed)
 
 
 def test_planner_paths_are_the_published_planners():
