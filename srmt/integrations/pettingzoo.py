@@ -88,9 +88,7 @@ class SrmtParallelEnv(ParallelEnv):
         rewards = self._dict(reward[0].tolist())
         terminations = self._dict([bool(x) for x in terminated[0].tolist()])
         truncations = self._dict([bool(x) for x in truncated[0].tolist()])
-        infos = {
-            agent: {"is_active": active[i]} for i, agent in enumerate(self.possible_agents) if agent in self.agents
-        }
+        infos = self._dict([{"is_active": a} for a in active])
         if "episode" in info:
             metrics = {k: float(v[0]) for k, v in info["episode"].items() if k != "env_ids"}
             for agent in infos:
@@ -107,11 +105,11 @@ class SrmtParallelEnv(ParallelEnv):
         pass
 
     def state(self) -> np.ndarray:
-        """The global state as POGEMA's ``get_state`` has it: obstacles, positions, goals."""
+        """The global state: the canvas's obstacles (flat), then every agent's cell and goal (flat canvas
+        indices)."""
         e = self.engine
-        return np.concatenate(
-            [e.obstacles[0, : e.cells].cpu().numpy(), e.pos[0].cpu().numpy(), e.goal[0].cpu().numpy()]
-        )
+        parts = (e.obstacles[0, : e.cells], e.pos[0].float(), e.goal[0].float())
+        return np.concatenate([p.cpu().numpy() for p in parts]).astype(np.float32)
 
 
 def parallel_env(grid_config=None, *, case=None, observation: str = "pogema") -> SrmtParallelEnv:
