@@ -39,6 +39,34 @@ def _cores(text: str | None) -> tuple[str, ...]:
     return tuple(parse_list(text, "cores", valid=CORES)) if text is not None else tuple(CORES)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from .checkpoint import load_checkpoint
+    from .integrations.onnx_export import check_export, export_policy
+    from .tasks import MAP_SETS, train_map_cases
+    from .training import policy_from_checkpoint
+
+    if not args.out.endswith(".onnx"):
+        raise ValueError(f"out: {args.out} must end in .onnx")
+    if args.check_episodes < 0:
+        raise ValueError(f"check-episodes: expected 0 or more, got {args.check_episodes}")
+    check_writable(Path(args.out), "out", is_dir=False)
+    policy, cfg = policy_from_checkpoint(load_checkpoint(args.checkpoint))
+    if cfg.algo != "ppo":
+        raise ValueError(f"checkpoint: srmt export writes PPO policies (any core), not {cfg.algo}")
+    path = export_policy(policy, cfg, args.out)
+    print(f"wrote {path}")
+    if args.check_episodes:
+        suite = {"bottleneck": "bottleneck-test", "crowd": "crowd-test"}.get(cfg.task, cfg.task)
+        cases = MAP_SETS[suite].cases()[: args.check_episodes] if suite in MAP_SETS else train_map_cases(
+            cfg.task, 1, cfg.episode_steps)[: args.check_episodes]  # fmt: skip
+        worst, relative = check_export(policy, path, cases)
+        print(f"onnxruntime vs PyTorch over {len(cases)} whole episodes: largest difference {worst:.2e} "
+              f"({relative:.2e} relative to the output's size)")  # fmt: skip
+        if relative > 1e-5:
+            raise ValueError(f"export: onnxruntime differs from PyTorch by {relative:.2e} (relative)")
+    return 0
+
+
 def _import_follower_lite(args: argparse.Namespace) -> int:
     from .follower_lite import import_follower_lite
 
@@ -658,6 +686,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(func=_sweep)
     models = sub.add_parser("models", help="parameter counts of every core at every model size")
     models.set_defaults(func=_models)
+    ex = sub.add_parser("export", help="a checkpoint's policy as one ONNX step (any core), checked by onnxruntime")
+    ex.add_argument("--checkpoint", required=True, help="a run folder or checkpoint file")
+    ex.add_argument("--out", required=True, help="the .onnx file to write")
+    ex.add_argument("--check-episodes", type=int, default=4, help="test episodes of the checkpoint's task played "
+                    "by both PyTorch and onnxruntime to compare every output (0: no check)")  # fmt: skip
+    ex.set_defaults(func=_export)
     fl = sub.add_parser("import-follower-lite", help="Follower's published FollowerLite weights (ONNX) as a checkpoint")
     fl.add_argument("onnx", help="follower-lite.onnx (learn-to-follow's model/follower-lite; a copy in checkpoints/)")
     fl.add_argument("--out", required=True, help="the checkpoint to write (.pt)")

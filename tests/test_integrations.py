@@ -3,6 +3,8 @@ PettingZoo integration."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -54,3 +56,30 @@ def test_episode_equals_pogemas_pettingzoo_integration(on_target, collision):
             assert t == m, steps
         steps += 1
     assert steps == 32 or on_target == "finish"
+
+
+@pytest.mark.parametrize("core", ["srmt", "rmt", "attention", "gru", "empty"])
+def test_onnx_export_of_every_core_plays_like_pytorch(core, tmp_path):
+    """One exported step, fed back its own state for a whole 60-step episode of two corridors, gives
+    PyTorch's logits, values and states to 1e-5 (relative to their size)."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    import onnx
+    import torch
+
+    from srmt.config import TrainConfig
+    from srmt.integrations.onnx_export import check_export, export_policy, initial_state
+    from srmt.models.config import ModelConfig
+    from srmt.models.policy import ActorCritic
+    from srmt.tasks import Case
+
+    torch.manual_seed(0)
+    cfg = TrainConfig(model=ModelConfig(core=core))
+    policy = ActorCritic(cfg.model)
+    path = export_policy(policy, cfg, tmp_path / "p.onnx")
+    worst, relative = check_export(policy, path, [Case(8, 0, 60), Case(12, 3, 60)])
+    assert relative < 1e-5, (worst, relative)
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert json.loads(meta["initial_state"]) == pytest.approx(initial_state(policy).tolist())
+    names = [i.name for i in onnx.load(str(path)).graph.input]
+    assert names == ["obs", "state", "reset", "active"]  # a stateless core keeps the same interface

@@ -209,7 +209,9 @@ class MemoryTransformerCore(Core):
             after_filled = torch.cat([now_filled[:, :, 1:], torch.ones_like(kept)], 2)
             moved = active[0, :, :, None]
             after = torch.where(moved[..., None], after, now)
-            return torch.stack([now, after]), torch.stack([now_filled, torch.where(moved, after_filled, now_filled)])
+            # bool flags by logic, not torch.where: ONNX Runtime has no Where for bool values (srmt export)
+            filled = (moved & after_filled) | (~moved & now_filled)
+            return torch.stack([now, after]), torch.stack([now_filled, filled])
         entries = torch.cat([history0, x.permute(1, 2, 0, 3)], 2)  # (B, N, H+T, D)
         if self.detach:
             entries = entries.detach()

@@ -71,6 +71,8 @@ def stack_bytes(width: int, mlp: int) -> int:
 
 def usable(core: torch.nn.Module, x: torch.Tensor) -> bool:
     """Whether ``core``'s loop can run fused on inputs like ``x``."""
+    if torch.jit.is_tracing():  # an ONNX export (srmt export) records the PyTorch code, not a C call
+        return False
     dropout = core.training and core.block.self_attn.dropout > 0
     width, heads, _, mlp = _sizes(core)
     if x.device.type != "cpu" or x.dtype != torch.float32 or dropout or width % 8 or mlp % 8:
