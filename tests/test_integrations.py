@@ -83,3 +83,43 @@ def test_onnx_export_of_every_core_plays_like_pytorch(core, tmp_path):
     assert json.loads(meta["initial_state"]) == pytest.approx(initial_state(policy).tolist())
     names = [i.name for i in onnx.load(str(path)).graph.input]
     assert names == ["obs", "state", "reset", "active"]  # a stateless core keeps the same interface
+
+
+def test_torchrl_env_passes_check_env_specs_and_resets_done_environments():
+    pytest.importorskip("torchrl")
+    from torchrl.envs.utils import check_env_specs
+
+    from srmt.integrations.torchrl import SrmtTorchRLEnv
+    from srmt.tasks.bottleneck import bottleneck_train_env
+    from srmt.tasks.lifelong import lifelong_train_env
+
+    env = SrmtTorchRLEnv(bottleneck_train_env(4, reward="directional", episode_steps=20))
+    check_env_specs(env)
+    env.set_seed(3)
+    td = env.rollout(65, break_when_any_done=False)
+    assert td.batch_size == (4, 65) and td["agents", "observation"].shape == (4, 65, 2, 3, 5, 5)
+    assert td["next", "done"].squeeze(-1).sum(1).tolist() == [3, 3, 3, 3]  # 20-step episodes, each reset
+    assert bool(td["next", "truncated"].any()) and env.engine.t.tolist() == [5, 5, 5, 5]
+    lifelong = SrmtTorchRLEnv(lifelong_train_env(2, agents=8, observation="follower"))
+    check_env_specs(lifelong)
+
+
+def test_torchrl_ippo_example_trains_our_network():
+    """A few updates of the example's IPPO (TorchRL's collector, GAE and clipped loss) change srmt's
+    network and keep its numbers finite."""
+    pytest.importorskip("torchrl")
+    import importlib.util
+
+    import torch
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("torchrl_ippo", ROOT / "examples" / "torchrl_ippo.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    torch.manual_seed(0)
+    net = example.ActorCritic(example.ModelConfig(core="empty"))
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    trained, rate = example.train(4 * 16 * 8 * 2, envs=16, log=lambda line: None, net=net)
+    after = trained.state_dict()
+    assert rate > 0 and all(torch.isfinite(v).all() for v in after.values())
+    assert any(not torch.equal(before[k], after[k]) for k in before)

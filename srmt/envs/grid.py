@@ -261,6 +261,14 @@ class GridEnv:
             self._restore(all_envs)
         return self.observe(), {"active": self.active.clone()}
 
+    def reset_envs(self, mask: torch.Tensor) -> torch.Tensor:
+        """Starts the next episode of the environments in ``mask`` (B,) bool (what ``step`` does itself with
+        ``auto_reset``) and returns every environment's observation; for wrappers that reset on request."""
+        mask = mask.to(self.device).reshape(self.B)
+        if bool(mask.any()):
+            self._new_episodes(mask)
+        return self.observe()
+
     def observe(self) -> torch.Tensor:
         return self._observe(self)
 

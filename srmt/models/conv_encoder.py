@@ -38,7 +38,7 @@ def library(encoder) -> ctypes.CDLL | None:
 
 def usable(encoder, x: torch.Tensor) -> bool:
     """Whether ``encoder`` can run in C on float observations like ``x``."""
-    if torch.jit.is_tracing():  # an ONNX export (srmt export) records the PyTorch code, not a C call
+    if clib.pytorch_only():
         return False
     if encoder.proj is None or encoder.relu_skip:  # conv_encoder.c has the projection and plain skips only
         return False

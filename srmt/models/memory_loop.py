@@ -71,7 +71,7 @@ def stack_bytes(width: int, mlp: int) -> int:
 
 def usable(core: torch.nn.Module, x: torch.Tensor) -> bool:
     """Whether ``core``'s loop can run fused on inputs like ``x``."""
-    if torch.jit.is_tracing():  # an ONNX export (srmt export) records the PyTorch code, not a C call
+    if clib.pytorch_only():
         return False
     dropout = core.training and core.block.self_attn.dropout > 0
     width, heads, _, mlp = _sizes(core)

@@ -34,6 +34,14 @@ def enabled() -> bool:
     return os.environ.get("SRMT_FUSED", "1") != "0"
 
 
+def pytorch_only() -> bool:
+    """Whether PyTorch is recording its own ops (an ONNX export's trace: a C call would not be recorded) or
+    transforming them (vmap, grad: TorchRL's losses; our autograd functions do not support them), so the
+    callers must run their PyTorch code."""
+    transforms = getattr(torch._C, "_are_functorch_transforms_active", None)  # private, hence the guard
+    return torch.jit.is_tracing() or bool(transforms and transforms())
+
+
 def build(source: str | Path, entries: tuple[str, ...], **sizes: int) -> ctypes.CDLL | None:
     """``source`` (a C file's path, or a name beside this module) compiled with ``-D<NAME>=<value>`` per
     size, its ``entries`` returning int; None, with one warning, where it cannot be built. The
