@@ -16,8 +16,9 @@ SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
 # Trained in the paper regime (the reference code's behaviours: causal mask, detached memory, no reset): it
 # learns late and generalises poorly (RESULTS.md), so it is held to what it does on the shortest corridors only.
 PAPER = [p for p in SHIPPED if p.stem.endswith("-paper")]
-# Lifelong MAPF on the POGEMA benchmark's mazes: another task, held to beating shortest-path following.
-LIFELONG = [p for p in SHIPPED if "-lifelong-" in p.stem]
+# Lifelong MAPF on the POGEMA benchmark's mazes (ours, and Follower's published FollowerLite mapped onto our
+# network): another task, held to beating shortest-path following.
+LIFELONG = [p for p in SHIPPED if "-lifelong-" in p.stem or p.stem.startswith("follower-lite")]
 # Trained on crowded bottlenecks (2-8 agents): held to crowds, which 2-agent corridors do not test.
 CROWD = [p for p in SHIPPED if "-crowd-" in p.stem]
 OURS = [p for p in SHIPPED if p not in PAPER and p not in LIFELONG and p not in CROWD]
@@ -74,3 +75,4 @@ def test_checkpoints_are_shipped():
         assert {f"{core}-{reward}" for core in ("srmt", "rmt", "attention", "gru", "empty")} <= stems
     assert "srmt-sparse-paper" in stems
     assert {f"{core}-lifelong-mazes" for core in ("srmt", "rmt", "gru", "empty")} <= stems
+    assert "follower-lite-published" in stems
