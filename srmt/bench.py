@@ -300,3 +300,34 @@ def run_planner_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool =
     if as_json:
         print(json.dumps({**_header("planner", device, load, envs=envs, agents=agents), "results": results}))
     return results
+
+
+def run_torchrl_bench(seconds: float = 10.0, device: str = "cpu", as_json: bool = False, load: int = 0) -> list[dict]:
+    """IPPO through TorchRL (its collector, GAE and clipped loss over ``SrmtTorchRLEnv``) beside srmt's own
+    trainer on the same task and network: the Bottleneck, 64 environments x 2 agents x 8 steps per update,
+    the Empty core, agent-steps per second of rollout + update."""
+    import tempfile
+    from dataclasses import replace
+
+    from .config import preset
+    from .integrations.torchrl_ippo import train as torchrl_train
+    from .ppo.trainer import Trainer
+
+    cfg = preset("bottleneck-directional")
+    cfg = replace(cfg, device=device, eval_every=0, num_envs=64, minibatches=1, model=replace(cfg.model, core="empty"))
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(cfg, tmp, progress=False)
+        trainer.update_once()
+        ours = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=0, windows=WINDOWS)
+    frames = max(1, int(ours * seconds))  # about as long as our side took
+    _, theirs = torchrl_train(frames, envs=64, log=lambda line: None)
+    rows = [{"trainer": "srmt", "train_agent_steps_per_s": round(ours)},
+            {"trainer": "torchrl-ippo", "train_agent_steps_per_s": round(theirs)}]  # fmt: skip
+    if as_json:
+        print(json.dumps({**_header("torchrl", device, load), "results": rows}))
+    else:
+        for row in rows:
+            print(
+                f"{row['trainer']:<14} training (rollout + update) {row['train_agent_steps_per_s']:>10,} agent-steps/s"
+            )
+    return rows

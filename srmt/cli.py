@@ -19,11 +19,11 @@ def _bench(args: argparse.Namespace) -> int:
         raise ValueError(f"load: expected 0 or more busy processes, got {args.load}")
     device = str(resolve_device(args.device))  # cuda on a CPU build: a clear error before any work
     run = {"env": bench.run_env_bench, "models": bench.run_model_bench, "train": bench.run_train_bench,
-           "planner": bench.run_planner_bench}[args.what]  # fmt: skip
+           "planner": bench.run_planner_bench, "torchrl": bench.run_torchrl_bench}[args.what]  # fmt: skip
     kwargs = dict(seconds=args.seconds, device=device, as_json=args.json, load=args.load)
-    if args.what in ("env", "planner") and args.cores is not None:
+    if args.what in ("env", "planner", "torchrl") and args.cores is not None:
         raise ValueError(f"cores: bench {args.what} measures the engine alone; --cores is for bench models and train")
-    if args.what not in ("env", "planner"):
+    if args.what not in ("env", "planner", "torchrl"):
         kwargs["cores"] = _cores(args.cores)
     if args.what == "train":
         kwargs["threads"] = args.threads
@@ -543,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"srmt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
-    bench.add_argument("what", choices=["env", "models", "train", "planner"], help="what to benchmark")
+    bench.add_argument("what", choices=["env", "models", "train", "planner", "torchrl"], help="what to benchmark")
     bench.add_argument("--seconds", type=float, default=3.0, help="measuring time per configuration and side")
     bench.add_argument("--device", default="cpu", help="torch device for our side")
     bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")

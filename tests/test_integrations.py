@@ -108,14 +108,10 @@ def test_torchrl_ippo_example_trains_our_network():
     """A few updates of the example's IPPO (TorchRL's collector, GAE and clipped loss) change srmt's
     network and keep its numbers finite."""
     pytest.importorskip("torchrl")
-    import importlib.util
-
     import torch
-    from conftest import ROOT
 
-    spec = importlib.util.spec_from_file_location("torchrl_ippo", ROOT / "examples" / "torchrl_ippo.py")
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
+    from srmt.integrations import torchrl_ippo as example
+
     torch.manual_seed(0)
     net = example.ActorCritic(example.ModelConfig(core="empty"))
     before = {k: v.clone() for k, v in net.state_dict().items()}
