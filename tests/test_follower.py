@@ -236,8 +236,10 @@ def test_follower_lite_preset_trains_and_its_checkpoint_plays_with_its_observati
     ckpt = load_checkpoint(list_checkpoints(tmp_path / "run" / "checkpoints")[-1])
     policy, saved = policy_from_checkpoint(ckpt)
     assert saved.model.observation == "follower" and ckpt["agent_steps"] >= cfg.total_steps
+    # a 2-channel radius-3 network: it plays only if the engine shows it the follower observation
+    # (the default srmt one has 3 channels at radius 5 and would not fit its first convolution)
     result = evaluate([Case(0, 1, 16, 8, "lifelong-mazes")], policy)[0]
-    assert result["avg_throughput"] >= 0.0
+    assert set(result) == {"avg_throughput"}
 
 
 def test_one_observation_flag_switches_a_presets_network_to_it():
