@@ -1,9 +1,10 @@
-"""srmt in the field's tools: PettingZoo's Parallel API over our engine, episode for episode POGEMA's own
-PettingZoo integration."""
+"""srmt in the field's tools: PettingZoo's Parallel API over our engine (episode for episode POGEMA's own
+PettingZoo integration), TorchRL, ONNX export and the ONNX example."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,3 +120,54 @@ def test_torchrl_ippo_example_trains_our_network():
     after = trained.state_dict()
     assert rate > 0 and all(torch.isfinite(v).all() for v in after.values())
     assert any(not torch.equal(before[k], after[k]) for k in before)
+
+
+@pytest.mark.parametrize(
+    "checkpoint, suite, pick",
+    [
+        ("srmt-sparse.pt", "bottleneck-test", 37),
+        ("empty-directional.pt", "bottleneck-test", 123),
+        ("srmt-lifelong-mazes.pt", "lifelong-mazes", 0),
+    ],  # fmt: skip
+)
+def test_onnx_agent_example_plays_like_srmt_eval_in_pogema(checkpoint, suite, pick, tmp_path, monkeypatch):
+    """examples/onnx_agent.py (numpy, onnxruntime, pogema) plays a shipped policy greedily in pogema with
+    the same actions at every step, and the same metrics, as ``srmt eval --backend pogema --greedy``."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    import importlib.util
+
+    import pogema
+
+    from srmt.checkpoint import load_checkpoint
+    from srmt.eval.runner import evaluate_in_pogema, pogema_grid_config
+    from srmt.eval.suites import suite_cases
+    from srmt.integrations.onnx_export import export_policy
+    from srmt.tasks import eval_env
+    from srmt.training import policy_from_checkpoint
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("onnx_agent", root / "examples" / "onnx_agent.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    policy, cfg = policy_from_checkpoint(load_checkpoint(root / "checkpoints" / checkpoint))
+    path = export_policy(policy, cfg, tmp_path / "p.onnx")
+    case = suite_cases(suite)[pick]
+
+    played: list[list[int]] = []
+    real = pogema.pogema_v0
+
+    def recording(grid_config):  # srmt's pogema runner, its actions written down
+        env = real(grid_config=grid_config)
+        step = env.step
+        env.step = lambda actions: (played.append(list(actions)), step(actions))[1]
+        return env
+
+    monkeypatch.setattr(pogema, "pogema_v0", recording)
+    ours = evaluate_in_pogema([case], policy, greedy=True)[0]
+    monkeypatch.setattr(pogema, "pogema_v0", real)
+    gc = pogema_grid_config(case, eval_env([case]).layouts[0])
+    theirs, metrics = example.play(str(path), gc)
+    assert len(theirs) == len(played) > 10
+    assert theirs == played
+    assert metrics == pytest.approx(ours)

@@ -226,13 +226,18 @@ def pogema_grid_config(case: Case, layout):
 
 
 def _sync_mirror(mirror: GridEnv, grid, plan: bool) -> None:
-    """Copies pogema's positions, goals, activity and agent board into a one-environment engine; with
-    ``plan``, its planner (if any) then updates as the engine's own step would."""
+    """Copies pogema's positions, goals, activity and agent board into a one-environment engine, whose
+    shortest-path fields follow the agents' new goals; with ``plan``, its planner (if any) then updates
+    as the engine's own step would."""
     W = mirror.W
     pos = np.asarray(grid.positions_xy, dtype=np.int64)
     mirror.pos = torch.from_numpy(pos[:, 0] * W + pos[:, 1])[None]
     goal = np.asarray(grid.finishes_xy, dtype=np.int64)
-    mirror.goal = torch.from_numpy(goal[:, 0] * W + goal[:, 1])[None]
+    goal = torch.from_numpy(goal[:, 0] * W + goal[:, 1])[None]
+    moved = (goal != mirror.goal).nonzero(as_tuple=True)  # lifelong: agents pogema gave a new goal
+    mirror.goal = goal
+    if mirror.paths is not None:
+        mirror.paths.refresh(*moved)
     mirror.active = torch.tensor([[bool(grid.is_active[i]) for i in range(len(pos))]])
     board = np.asarray(grid.positions, dtype=np.float32).reshape(-1)
     mirror.board[0, : board.size] = torch.from_numpy(board)
