@@ -508,6 +508,10 @@ def _sweep(args: argparse.Namespace) -> int:
             flush=True,
         )
 
+    if args.executor != "local":
+        from .integrations.dask_sweep import scheduler_address
+
+        scheduler_address(args.executor)  # a malformed address fails here, before the speed measurement
     if args.dry_run:
         for i, spec in enumerate(specs, 1):
             print(f"{i:>3}  {spec.name}", flush=True)
@@ -516,10 +520,15 @@ def _sweep(args: argparse.Namespace) -> int:
     check_writable(out, "out")
     check_writable(work, "work")
     todo = [s for s in specs if finished(out, s) is None]
-    if todo:
+    if todo and args.executor == "local":  # the estimate measures this machine's speed
         tell_duration(todo)
     write_progress(out, specs)
-    failed = run_sweep(specs, out, work, args.jobs, total, args.park_every, args.threads)
+    if args.executor == "local":
+        failed = run_sweep(specs, out, work, args.jobs, total, args.park_every, args.threads)
+    else:
+        from .integrations.dask_sweep import run_sweep_on_dask
+
+        failed = run_sweep_on_dask(specs, out, work, args.executor, total, args.park_every, args.threads or 1)
     if args.ship and failed == 0:
         for path in ship_best(specs, out, work, Path(args.ship)):
             print(f"shipped {path}", file=sys.stderr)
@@ -677,6 +686,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="how often the running runs' newest checkpoints are copied into OUT/inflight (default "
                     "30 min; commit it only for a sweep to continue on another machine, which resumes them from "
                     "there; 0: never, the run folders in --work resume them here)")  # fmt: skip
+    sw.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
+                    help="where the runs train: this machine's process pool (--jobs at a time), or the workers of "
+                    "a Dask distributed scheduler (one task per run; --work and --out on a filesystem every "
+                    "worker sees; pip install 'srmt[dask]')")  # fmt: skip
     sw.add_argument(
         "--ship",
         metavar="DIR",

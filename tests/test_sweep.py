@@ -332,3 +332,35 @@ def test_a_park_holds_the_best_policy_as_weights_only(tmp_path):
     assert kept["best_score"] == full["best_score"]
     assert (parked / "checkpoints" / newest.name).read_bytes() == newest.read_bytes()  # what resuming reads
     assert (parked / "best.pt").stat().st_size < (run / "best.pt").stat().st_size / 2
+
+
+def test_a_sweep_on_a_dask_cluster_gives_the_records_of_a_local_sweep(tmp_path):
+    """``--executor dask://`` hands each run to a Dask worker (a local cluster started here, two worker
+    processes of one thread): the records and summaries are those of the same sweep on this machine."""
+    distributed = pytest.importorskip("distributed")
+    import torch
+
+    from srmt.checkpoint import load_checkpoint
+
+    args = ["sweep", "--regimes", "smoke", "--cores", "gru", "--rewards", "sparse", "--seeds", "1,2",
+            "--total-steps", "12800", "--threads", "1"]  # fmt: skip
+    local = srmt(*args, "--jobs", "2", "--out", "local", "--work", "wl", cwd=tmp_path)
+    assert local.returncode == 0, local.stderr
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        address = "dask://" + cl.scheduler_address.removeprefix("tcp://")
+        remote = srmt(*args, "--executor", address, "--out", "dask", "--work", "wd", cwd=tmp_path)
+        assert remote.returncode == 0, remote.stderr
+        assert "2 to run on the Dask cluster" in remote.stderr and "finished smoke-sparse-gru-s2" in remote.stderr
+        again = srmt(*args, "--executor", address, "--out", "dask", "--work", "wd", cwd=tmp_path)
+        assert "2 finished, 0 to run" in again.stderr, again.stderr
+    for name in ("smoke-sparse-gru-s1", "smoke-sparse-gru-s2"):
+        ours, theirs = (load_json(tmp_path / d / "records" / f"{name}.json.gz") for d in ("local", "dask"))
+        assert len(ours) == 20 and ours == theirs
+        a, b = (json.loads((tmp_path / d / "summary" / f"{name}.json").read_text()) for d in ("local", "dask"))
+        assert a["agent_steps"] == b["agent_steps"] == 12800
+        assert a["train_map_curve"] == b["train_map_curve"]
+        # the smoke runs score zero, so the trained weights are what shows that the two trained alike
+        wa, wb = (load_checkpoint(tmp_path / d / "best" / f"{name}.pt")["model"] for d in ("local", "dask"))
+        assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+    bad = srmt(*args, "--executor", "ray://x:1", "--out", "x", cwd=tmp_path)
+    assert bad.returncode != 0 and "executor: expected local or dask://HOST:PORT" in bad.stderr

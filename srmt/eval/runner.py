@@ -189,7 +189,7 @@ def evaluate_in_pogema(
         reset = torch.ones(1, mirror.N, dtype=torch.bool)
         step = 0
         while True:
-            _sync_mirror(mirror, env.unwrapped.grid, plan=step > 0)
+            sync_mirror(mirror, env.unwrapped.grid, plan=step > 0)
             actions, state = act(mirror.observe(), state, reset, mirror.active, step)
             _, _, terminated, truncated, infos = env.step(actions[0].tolist())
             step += 1
@@ -225,7 +225,7 @@ def pogema_grid_config(case: Case, layout):
                       **LIFELONG_SETTINGS)  # fmt: skip
 
 
-def _sync_mirror(mirror: GridEnv, grid, plan: bool) -> None:
+def sync_mirror(mirror: GridEnv, grid, plan: bool) -> None:
     """Copies pogema's positions, goals, activity and agent board into a one-environment engine, whose
     shortest-path fields follow the agents' new goals; with ``plan``, its planner (if any) then updates
     as the engine's own step would."""
