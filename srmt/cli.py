@@ -193,6 +193,11 @@ def _eval(args: argparse.Namespace) -> int:
     if args.backend == "pogema" and args.scripted:
         raise ValueError("backend: scripted baselines run on the srmt backend only")
     check_writable(Path(args.out), "out", is_dir=False)  # before the episodes, not after
+    from .threads import set_threads
+
+    # Beside another busy process torch's one-thread-per-core default spins: 30 episodes took 2.5 s with
+    # it and 0.2 s with one thread beside a training run on 2 cores (measured); adapting avoids that.
+    set_threads(args.threads)
     ctx = distributed.from_environment()  # under torchrun the cases are split between the processes
     device = resolve_device(args.device, ctx.local_rank)
     distributed.init(ctx, device)
@@ -600,6 +605,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--backend", choices=["srmt", "pogema"], default="srmt", help="engine that runs the episodes")
     ev.add_argument("--algorithm", help="name for the records (default: the core's name)")
     ev.add_argument("--device", default="cpu")
+    ev.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: adapt to the load)")
     ev.add_argument("--out", default="results.json", help="records (JSON list) and a CSV beside it; Ctrl-C keeps the "
                     "finished episodes in OUT's .partial.json")  # fmt: skip
     ev.set_defaults(func=_eval)
