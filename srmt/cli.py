@@ -591,6 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="scripted baselines (pibt: the congestion-aware planner PIBT, see srmt/scripted.py)",
     )
     ev.add_argument("--suite", help="bottleneck-test (the default) | bottleneck-train | bottleneck-quick | "
+                    "bottleneck-shapes (unseen geometries, docs/shapes.png) | "
                     "crowd-test | crowd-train | lifelong-mazes | lifelong-random | lifelong-warehouse (or the "
                     "benchmark's names validation-mazes, validation-random, wfi_warehouse)")  # fmt: skip
     ev.add_argument("--lengths", help="custom corridor lengths instead of a suite, e.g. 5,100,1000 (test seeds 0-9, "

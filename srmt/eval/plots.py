@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -62,29 +63,39 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
     """Fig. 3: CSR, ISR and SoC against corridor length (log axis), one line and 95% band per method,
     one row per reward."""
     summary = summarize(records)
-    crowd = axis_of(records) == "num_agents"
+    axis = axis_of(records)
+    crowd, shapes = axis == "num_agents", axis == "family"
+    families = sorted({r["env_grid_search"]["family"] for r in records}) if shapes else []
     rows = tables(summary)
     fig, axes = plt.subplots(len(rows), 3, figsize=(13, 3.4 * len(rows)), squeeze=False)
     for row_axes, (reward, methods) in zip(axes, rows):
         for ax, (metric, note) in zip(row_axes, METRICS):
-            for key in methods:
+            for i, key in enumerate(methods):
                 by_length = summary[key]
                 Ls = sorted(L for L in by_length if L != "all" and by_length[L][metric] is not None)
                 if not Ls:
                     continue
-                mean = [by_length[L][metric][0] for L in Ls]
-                lo = [by_length[L][metric][1] for L in Ls]
-                hi = [by_length[L][metric][2] for L in Ls]
+                mean = np.array([by_length[L][metric][0] for L in Ls])
+                lo = np.array([by_length[L][metric][1] for L in Ls])
+                hi = np.array([by_length[L][metric][2] for L in Ls])
+                if shapes:  # families are categories: a point and interval per family, methods side by side
+                    x = np.array([families.index(f) for f in Ls]) + 0.8 * (i + 0.5) / len(methods) - 0.4
+                    ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", ms=4, capsize=2, label=key[0])
+                    continue
                 (line,) = ax.plot(Ls, mean, marker=".", label=key[0])
                 ax.fill_between(Ls, lo, hi, alpha=0.2, color=line.get_color())
-            ax.set_xscale("linear" if crowd else "log")
+            if shapes:
+                ax.set_xticks(range(len(families)), families)
+            else:
+                ax.set_xscale("linear" if crowd else "log")
             if metric != "SoC":
                 ax.set_ylim(-0.03, 1.03)
-            ax.set_xlabel("agents" if crowd else "corridor length")
+            ax.set_xlabel("agents" if crowd else "family" if shapes else "corridor length")
             ax.set_title(f"{metric} ({note}), " + (f"reward {reward}" if reward else UNTRAINED))
         row_axes[0].legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, Path(out), "crowd_scores_by_agents" if crowd else "fig3_generalisation")
+    name = "crowd_scores_by_agents" if crowd else "shapes_scores_by_family" if shapes else "fig3_generalisation"
+    return _save(fig, Path(out), name)
 
 
 EVALUATED = ("CSR", "ISR", "throughput")  # the curves' evaluated metrics; entropy and lr come from training

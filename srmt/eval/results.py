@@ -31,6 +31,9 @@ def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task:
         from ..tasks.lifelong import lifelong_map_name
 
         grid = {"map_name": lifelong_map_name(task.removeprefix("lifelong-"), seed), "num_agents": agents}
+    elif task.startswith("shapes-"):  # an unseen geometry: its family is a column of the tables
+        family = task.removeprefix("shapes-")
+        grid = {"map_name": f"{family}-L{length}", "family": family, "corridor_length": length, "seed": seed}
     elif task == "crowd":
         grid = {"map_name": f"crowd-N{agents}-L{length}", "corridor_length": length, "num_agents": agents, "seed": seed}
     return {"metrics": metrics, "env_grid_search": grid, **meta}
@@ -132,9 +135,12 @@ def _key(r: dict) -> tuple[str, str]:
 
 
 def axis_of(records: list[dict]) -> str:
-    """What the rows of a table and the x axis of a plot run over: the number of agents for crowd
-    records, the corridor length otherwise."""
-    return "num_agents" if records and all("num_agents" in r["env_grid_search"] for r in records) else "corridor_length"
+    """What the rows of a table and the x axis of a plot run over: the family for unseen geometries, the
+    number of agents for crowd records, the corridor length otherwise."""
+    for key in ("family", "num_agents"):
+        if records and all(key in r["env_grid_search"] for r in records):
+            return key
+    return "corridor_length"
 
 
 def summarize(records: list[dict], metrics: Sequence[str] = SUMMARY_METRICS, by: str | None = None) -> dict:
@@ -278,7 +284,7 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
     shown = table_metrics(records)
     published = published_columns(records)
     summary = summarize(records, shown)
-    axis = "N" if axis_of(records) == "num_agents" else "L"
+    axis = {"num_agents": "N", "family": "family"}.get(axis_of(records), "L")
     metrics = [m.strip() for m in metric.split(",") if m.strip()]
     lines = []
     compared = False

@@ -6,6 +6,8 @@ instances, protocol and training environments in one module; this package maps t
   seeds 0..9) and ``crowd-train``;
 - ``lifelong.py`` (maps in ``benchmark_maps.py``): the POGEMA lifelong benchmark, ``lifelong-mazes`` and
   ``lifelong-random`` (128 validation maps each);
+- ``shapes.py``: unseen geometries for zero-shot tests, ``bottleneck-shapes`` (zig-zag, parallel corridors,
+  passing bay, dead-end branch, unequal rooms; L in {5, 10, 20, 40} x seeds 0..9);
 - ``corridor.py``: one agent, a 5-cell corridor (the smoke task).
 
 Rewards stay in the engine (``envs/rewards.py``): they are functions of what the engine computes

@@ -42,6 +42,7 @@ from .lifelong import (
     lifelong_train_env,
     warehouse_layout,
 )
+from .shapes import FAMILIES, SHAPE_LENGTHS, shape_episode_steps, shape_family, shape_layout
 
 TASKS = ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random")
 __all__ = [  # the tasks' names that the rest of srmt uses, in one place (through ``srmt.tasks``)
@@ -57,6 +58,8 @@ __all__ = [  # the tasks' names that the rest of srmt uses, in one place (throug
 
 
 def case_layout(case: Case) -> Layout:
+    if case.task.startswith("shapes-"):
+        return shape_layout(shape_family(case.task), case.length, case.seed, case.max_steps)
     if case.task == "crowd":
         return crowd_layout(case.length, case.agents, case.seed, case.max_steps)
     if case.task == "lifelong-warehouse":
@@ -131,14 +134,20 @@ class MapSet:
     """a fixed episode limit, or None for the test protocol's (2L + 100, or its crowd form)"""
     agents: tuple[int, ...] = (2,)
     task: str = "bottleneck"
+    families: tuple[str, ...] = ()
+    """the unseen geometries' families (task ``shapes``): one case per family x length x seed"""
 
-    def episode_steps(self, length: int, agents: int = 2) -> int:
+    def episode_steps(self, length: int, agents: int = 2, task: str | None = None) -> int:
+        task = task or self.task
         if self.episode_limit:
             return self.episode_limit
-        return crowd_episode_steps(length, agents) if self.task == "crowd" else test_episode_steps(length)
+        if task.startswith("shapes-"):
+            return shape_episode_steps(shape_family(task), length)
+        return crowd_episode_steps(length, agents) if task == "crowd" else test_episode_steps(length)
 
     def cases(self) -> list[Case]:
-        return [Case(L, s, self.episode_steps(L, n), n, self.task) for n in self.agents for L in self.lengths
+        tasks = [f"shapes-{f}" for f in self.families] or [self.task]
+        return [Case(L, s, self.episode_steps(L, n, t), n, t) for t in tasks for n in self.agents for L in self.lengths
                 for s in self.seeds]  # fmt: skip
 
 
@@ -152,6 +161,7 @@ MAP_SETS = {
         "lifelong-warehouse", (0,), tuple(range(128)), 256, WAREHOUSE_AGENTS, "lifelong-warehouse"
     ),  # the seeds are environment seeds on the one map
     "crowd-test": MapSet("crowd-test", CROWD_TEST_LENGTHS, agents=CROWD_TEST_AGENTS, task="crowd"),
+    "bottleneck-shapes": MapSet("bottleneck-shapes", SHAPE_LENGTHS, task="shapes", families=FAMILIES),
     "crowd-train": MapSet(
         "crowd-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS, agents=CROWD_TRAIN_AGENTS, task="crowd"
     ),
@@ -198,11 +208,11 @@ def eval_env(
             continue  # no corridor
         if not isinstance(c.length, (int, np.integer)) or c.length < 1:
             raise ValueError(f"length: the corridor length must be an integer >= 1, got {c.length!r}")
-    tasks = {c.task for c in cases}
-    if len(tasks) > 1:
-        raise ValueError(f"cases: one task per batch, got {', '.join(sorted(tasks))}")
+    tasks = sorted({c.task for c in cases})
+    if len({tuple(sorted(engine_settings(t).items())) for t in tasks}) > 1:  # the shapes' families share one
+        raise ValueError(f"cases: one engine setting per batch, got the tasks {', '.join(tasks)}")
     layouts = [case_layout(c) for c in cases]
-    settings = engine_settings(tasks.pop())
+    settings = engine_settings(tasks[0])
     return GridEnv(layouts, auto_reset=False, observation=observation, reward=reward, device=device, **settings)
 
 
