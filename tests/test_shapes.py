@@ -84,6 +84,9 @@ def test_records_replay_identically_in_real_pogema_and_report_by_family(tmp_path
     assert {r["env_grid_search"]["family"] for r in records} == set(FAMILIES)
     report = markdown_report(records)
     assert "| family |" in report and all(f"| {f} |" in report for f in FAMILIES)
+    other = case_records(cases, theirs, algorithm="GRU", suite="bottleneck-shapes", reward="sparse")
+    tests = markdown_report(records + other, ("SRMT", "all")).split("Family `")[1:]  # the tests per family
+    assert [t.split("`")[0] for t in tests] == sorted(FAMILIES) and all("| GRU | 2 |" in t for t in tests)
     from srmt.eval.plots import generalisation
 
     assert [p.name for p in generalisation(records, tmp_path)] == ["shapes_scores_by_family.png",

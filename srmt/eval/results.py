@@ -321,6 +321,11 @@ def markdown_report(records: list[dict], compare: tuple[str, str] | None = None,
             lines.append(f"Wilcoxon signed-rank tests over the paired test episodes (each episode's value "
                          f"averaged over the training seeds), reward `{reward or '-'}`:\n")  # fmt: skip
             lines += _compare_table(subset, compare[0], others, metrics)
+            if axis_of(subset) == "family":  # unseen geometries: the same tests within each family
+                for family in sorted({r["env_grid_search"]["family"] for r in subset}):
+                    lines.append(f"Family `{family}`:\n")
+                    lines += _compare_table([r for r in subset if r["env_grid_search"]["family"] == family],
+                                            compare[0], others, metrics)  # fmt: skip
             compared = True
     if compare and not compared:
         paired_test(records, compare[0], compare[1] if compare[1] != "all" else compare[0], metrics[0])  # names it
