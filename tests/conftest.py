@@ -33,3 +33,12 @@ def assert_refused(args: list[str], message: str, cwd: Path) -> subprocess.Compl
     assert "%|" not in proc.stderr  # refused before any progress bar
     assert snapshot(cwd) == before
     return proc
+
+
+def pytest_configure(config) -> None:
+    # torch's one-thread-per-core default spins beside any other busy process (another job of the CI machine,
+    # a training run): 30 Bottleneck episodes took 2.5 s instead of 0.2 s. The tests' own torch work adapts
+    # to the load as srmt's commands do.
+    from srmt.threads import set_threads
+
+    set_threads(0)

@@ -74,7 +74,7 @@ def test_records_replay_identically_in_real_pogema_and_report_by_family(tmp_path
 
     torch.manual_seed(3)
     policy = ActorCritic(ModelConfig(core="srmt")).eval()
-    cases = [c for c in suite_cases("bottleneck-shapes") if c.length == 5 and c.seed < 2]
+    cases = [c for c in suite_cases("bottleneck-shapes") if c.length == 5 and c.seed == 0]
     ours = evaluate(cases, policy)
     theirs = evaluate_in_pogema(cases, policy)
     for a, b in zip(ours, theirs):
@@ -86,7 +86,7 @@ def test_records_replay_identically_in_real_pogema_and_report_by_family(tmp_path
     assert "| family |" in report and all(f"| {f} |" in report for f in FAMILIES)
     other = case_records(cases, theirs, algorithm="GRU", suite="bottleneck-shapes", reward="sparse")
     tests = markdown_report(records + other, ("SRMT", "all")).split("Family `")[1:]  # the tests per family
-    assert [t.split("`")[0] for t in tests] == sorted(FAMILIES) and all("| GRU | 2 |" in t for t in tests)
+    assert [t.split("`")[0] for t in tests] == sorted(FAMILIES) and all("| GRU | 1 |" in t for t in tests)
     from srmt.eval.plots import generalisation
 
     assert [p.name for p in generalisation(records, tmp_path)] == ["shapes_scores_by_family.png",

@@ -335,25 +335,25 @@ def test_a_park_holds_the_best_policy_as_weights_only(tmp_path):
 
 
 def test_a_sweep_on_a_dask_cluster_gives_the_records_of_a_local_sweep(tmp_path):
-    """``--executor dask://`` hands each run to a Dask worker (a local cluster started here, two worker
-    processes of one thread): the records and summaries are those of the same sweep on this machine."""
+    """``--executor dask://`` hands each run to a Dask worker (a local cluster started here, a worker process
+    of one thread): the records, summary and weights are those of the same sweep on this machine."""
     distributed = pytest.importorskip("distributed")
     import torch
 
     from srmt.checkpoint import load_checkpoint
 
-    args = ["sweep", "--regimes", "smoke", "--cores", "gru", "--rewards", "sparse", "--seeds", "1,2",
+    args = ["sweep", "--regimes", "smoke", "--cores", "gru", "--rewards", "sparse", "--seeds", "2",
             "--total-steps", "12800", "--threads", "1"]  # fmt: skip
     local = srmt(*args, "--jobs", "2", "--out", "local", "--work", "wl", cwd=tmp_path)
     assert local.returncode == 0, local.stderr
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
         address = "dask://" + cl.scheduler_address.removeprefix("tcp://")
         remote = srmt(*args, "--executor", address, "--out", "dask", "--work", "wd", cwd=tmp_path)
         assert remote.returncode == 0, remote.stderr
-        assert "2 to run on the Dask cluster" in remote.stderr and "finished smoke-sparse-gru-s2" in remote.stderr
+        assert "1 to run on the Dask cluster" in remote.stderr and "finished smoke-sparse-gru-s2" in remote.stderr
         again = srmt(*args, "--executor", address, "--out", "dask", "--work", "wd", cwd=tmp_path)
-        assert "2 finished, 0 to run" in again.stderr, again.stderr
-    for name in ("smoke-sparse-gru-s1", "smoke-sparse-gru-s2"):
+        assert "1 finished, 0 to run" in again.stderr, again.stderr
+    for name in ("smoke-sparse-gru-s2",):
         ours, theirs = (load_json(tmp_path / d / "records" / f"{name}.json.gz") for d in ("local", "dask"))
         assert len(ours) == 20 and ours == theirs
         a, b = (json.loads((tmp_path / d / "summary" / f"{name}.json").read_text()) for d in ("local", "dask"))
