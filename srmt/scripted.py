@@ -4,11 +4,16 @@ Both read the engine directly: they are not learned and see the whole map, like 
 
 from __future__ import annotations
 
+import ctypes
+import functools
+from pathlib import Path
+
 import numpy as np
 import torch
 
 from .envs.grid import GridEnv
 from .envs.paths import PathFields, bfs_distances, map_fields
+from .native import clib
 
 
 def path_following_actions(env: GridEnv) -> torch.Tensor:
@@ -62,7 +67,7 @@ class PIBT:
     reaches one, so agents left behind get through a congested corridor in turn. It sees the whole map
     and every agent: a centralised reference, not a learned or decentralised policy."""
 
-    def __init__(self, env: GridEnv, seeds: torch.Tensor):
+    def __init__(self, env: GridEnv, seeds: torch.Tensor, native: bool = True):
         self.env = env
         self.rngs = [np.random.default_rng(int(s)) for s in seeds.tolist()]
         self.tie = np.stack([rng.random(env.N) for rng in self.rngs])  # (B, N)
@@ -70,6 +75,11 @@ class PIBT:
         self.last_goal = env.goal.cpu().numpy().copy()
         self.distances = DistanceFields(env)
         self.moves = {0: 0, -env.W: 1, env.W: 2, -1: 3, 1: 4}  # canvas step -> action
+        # pibt.c where it builds (``native``), the same decisions as ``pibt_step`` below, the reference
+        self.native = _pibt_library() if native else None
+        if self.native is not None:
+            self._buffers = (np.full(env.cells + 1, -1, np.int64), np.full(env.cells + 1, -1, np.int64))
+            self._steps = np.array([0, -env.W, env.W, -1, 1], np.int64)
 
     def actions(self) -> torch.Tensor:
         env = self.env
@@ -86,10 +96,42 @@ class PIBT:
         actions = np.zeros((env.B, env.N), dtype=np.int64)
         steps = (0, -env.W, env.W, -1, 1)
         for b, fields in dist.items():
+            if self.native is not None:
+                agents, cells = self._native_step(pos[b], free[b], fields, self.priority[b], self.rngs[b])
+                delta = cells - pos[b, agents]
+                for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
+                    actions[b, agents[delta == d]] = action
+                continue
             target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], self.rngs[b], steps)
             for i, c in target.items():
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)
+
+    def _native_step(self, pos: np.ndarray, free: np.ndarray, fields: dict[int, np.ndarray], priority: np.ndarray,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """``pibt_step`` in C for one environment: the planned agents and their next cells."""
+        agents = np.fromiter(fields, np.int64, len(fields))
+        order = np.ascontiguousarray(agents[np.argsort(-priority[agents], kind="stable")])  # Python's sorted
+        dist = np.zeros(len(pos), np.uint64)  # each planned agent's distance field, by address
+        dist[agents] = [f.ctypes.data for f in fields.values()]
+        target = np.full(len(pos), -1, np.int64)
+        state = rng.bit_generator.state
+        word = (1 << 64) - 1
+        s, inc = state["state"]["state"], state["state"]["inc"]
+        words = np.array([s >> 64, s & word, inc >> 64, inc & word], np.uint64)
+        pos, free = np.ascontiguousarray(pos), np.ascontiguousarray(free).view(np.uint8)
+        taken, here = self._buffers
+        args = (pos, free, dist, order, ctypes.c_int64(len(order)), self._steps, target, taken, here, words)
+        self.native.pibt_step(*[a if isinstance(a, ctypes.c_int64) else a.ctypes.data_as(ctypes.c_void_p)
+                                for a in args])  # fmt: skip
+        state["state"]["state"] = (int(words[0]) << 64) | int(words[1])
+        rng.bit_generator.state = state
+        return agents, target[agents]
+
+
+@functools.cache
+def _pibt_library() -> ctypes.CDLL | None:
+    return clib.build(Path(__file__).with_name("pibt.c"), ("pibt_step",))
 
 
 def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], agents: list[int],

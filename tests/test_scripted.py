@@ -58,3 +58,30 @@ def test_pibt_gets_through_congestion_that_stops_path_following():
     mazes = [Case(0, seed, 64, 32, "lifelong-mazes") for seed in range(2)]
     pibt, following = (evaluate(mazes, scripted=name) for name in ("pibt", "path_following"))
     assert np.mean([r["avg_throughput"] for r in pibt]) > 3 * np.mean([r["avg_throughput"] for r in following])
+
+
+@pytest.mark.parametrize("task, agents", [("lifelong-mazes", 64), ("lifelong-warehouse", 128), ("crowd", 16)])
+def test_pibt_in_c_makes_the_python_references_decisions(task, agents):
+    """pibt.c against ``pibt_step`` (Python): the same actions at every step of whole episodes, and the
+    environments' random streams left in the same state, on congested lifelong maps and crowded corridors."""
+    from srmt.scripted import _pibt_library
+
+    if _pibt_library() is None:
+        pytest.skip("no C compiler")
+    length = 0 if task.startswith("lifelong") else 10
+    cases = [Case(length, seed, 60, agents, task) for seed in range(3)]
+    envs = [eval_env(cases), eval_env(cases)]
+    planners = [PIBT(envs[0], torch.arange(3) + 5), PIBT(envs[1], torch.arange(3) + 5, native=False)]
+    assert planners[0].native is not None and planners[1].native is None
+    for env in envs:
+        env.reset()
+    moved = 0
+    for _ in range(60):
+        a, b = (p.actions() for p in planners)
+        assert torch.equal(a, b)
+        moved += int((a > 0).sum())
+        for env, actions in zip(envs, (a, b)):
+            env.step(actions)
+    assert moved > 60 * agents  # the planners moved agents, so equal actions are not two idle policies
+    for ra, rb in zip(planners[0].rngs, planners[1].rngs):
+        assert ra.bit_generator.state == rb.bit_generator.state

@@ -1,0 +1,93 @@
+// One PIBT step of one environment, decision for decision ``scripted.pibt_step`` (the Python reference):
+// the same priority order, the same candidate order (distance to the goal, ties by a uniform draw from the
+// environment's numpy PCG64 stream, drawn in the same order), the same recursion. The stream's state comes
+// in and goes back out, so the Python generator continues exactly where this step left it.
+#include <stdint.h>
+#include <stdlib.h>
+
+typedef unsigned __int128 u128;
+
+// numpy's PCG64: a 128-bit LCG advanced before each output, XSL-RR output; random() takes the top 53 bits.
+static const u128 PCG_MULT = ((u128)2549297995355413924ULL << 64) | (u128)4865540595714422341ULL;
+
+typedef struct {
+    u128 state, inc;
+} Pcg;
+
+static double next_double(Pcg* g) {
+    g->state = g->state * PCG_MULT + g->inc;
+    uint64_t hi = (uint64_t)(g->state >> 64), lo = (uint64_t)g->state;
+    unsigned rot = (unsigned)(g->state >> 122);
+    uint64_t x = hi ^ lo;
+    uint64_t out = (x >> rot) | (x << ((-rot) & 63));
+    return (double)(out >> 11) * (1.0 / 9007199254740992.0);
+}
+
+typedef struct {
+    const int64_t* pos;      // (N,) canvas cell of each agent
+    const uint8_t* free;     // (cells,) 1 where free
+    const int32_t* const* dist;  // (N,) each planned agent's distance field (cells,), NULL for the others
+    const int64_t* steps;    // the 5 moves as canvas offsets, pogema's order
+    int64_t* target;         // (N,) next cell, -1 while unplanned
+    int64_t* taken;          // (cells,) agent that claimed a cell, -1 if none
+    int64_t* here;           // (cells,) agent standing on a cell, -1 if none
+    Pcg rng;
+} Step;
+
+static int plan(Step* s, int64_t i, int64_t asker) {
+    int64_t cur = s->pos[i];
+    int64_t cells[5];
+    int32_t d[5];
+    double r[5];
+    int n = 0;
+    for (int k = 0; k < 5; k++) {  // the free cells in move order, each with its draw (Python's sort key)
+        int64_t c = cur + s->steps[k];
+        if (!s->free[c]) continue;
+        cells[n] = c;
+        d[n] = s->dist[i][c];
+        r[n] = next_double(&s->rng);
+        n++;
+    }
+    for (int a = 1; a < n; a++) {  // stable insertion sort by (distance, draw)
+        int64_t c = cells[a];
+        int32_t dc = d[a];
+        double rc = r[a];
+        int b = a - 1;
+        while (b >= 0 && (d[b] > dc || (d[b] == dc && r[b] > rc))) {
+            cells[b + 1] = cells[b], d[b + 1] = d[b], r[b + 1] = r[b];
+            b--;
+        }
+        cells[b + 1] = c, d[b + 1] = dc, r[b + 1] = rc;
+    }
+    for (int a = 0; a < n; a++) {
+        int64_t c = cells[a];
+        if (s->taken[c] >= 0 || (asker >= 0 && c == s->pos[asker])) continue;
+        s->target[i] = c;
+        s->taken[c] = i;
+        int64_t k = s->here[c];
+        if (k >= 0 && k != i && s->target[k] < 0 && !plan(s, k, i)) continue;  // k stays: try the next cell
+        return 1;
+    }
+    s->target[i] = cur;
+    s->taken[cur] = i;
+    return 0;
+}
+
+// ``order``: the planned agents by falling priority (ties by index, as Python's stable sort). ``taken`` and
+// ``here`` come in filled with -1 and go back so; ``rng`` is {state_hi, state_lo, inc_hi, inc_lo}.
+int pibt_step(const int64_t* pos, const uint8_t* free, const int32_t* const* dist, const int64_t* order,
+              int64_t n_order, const int64_t* steps, int64_t* target, int64_t* taken, int64_t* here,
+              uint64_t* rng) {
+    Step s = {pos, free, dist, steps, target, taken, here,
+              {((u128)rng[0] << 64) | rng[1], ((u128)rng[2] << 64) | rng[3]}};
+    for (int64_t j = 0; j < n_order; j++) here[pos[order[j]]] = order[j];
+    for (int64_t j = 0; j < n_order; j++)
+        if (target[order[j]] < 0) plan(&s, order[j], -1);
+    for (int64_t j = 0; j < n_order; j++) {
+        int64_t i = order[j];
+        here[pos[i]] = -1;
+        taken[target[i]] = -1;
+    }
+    rng[0] = (uint64_t)(s.rng.state >> 64), rng[1] = (uint64_t)s.rng.state;
+    return 0;
+}
