@@ -91,3 +91,31 @@ int pibt_step(const int64_t* pos, const uint8_t* free, const int32_t* const* dis
     rng[0] = (uint64_t)(s.rng.state >> 64), rng[1] = (uint64_t)s.rng.state;
     return 0;
 }
+
+// Distance fields for PIBT: for each of ``n`` goals (canvas cells of environment rows ``env``), the moves
+// from every canvas cell to it over that environment's free cells (``free``: (B, cells)), BIG where
+// unreachable or blocked; out: (n, cells + 1), the last cell the canvas's sink. What ``bfs_distances``
+// gives, placed on the canvas, without the PyTorch wavefront: one queue pass per goal.
+int bfs_fields(const uint8_t* free, int64_t cells, int64_t W, const int64_t* env, const int64_t* goals, int64_t n,
+               int32_t* out, int64_t* queue) {
+    const int32_t BIG = 1 << 30;
+    const int64_t steps[4] = {-W, W, -1, 1};
+    for (int64_t g = 0; g < n; g++) {
+        const uint8_t* f = free + env[g] * cells;
+        int32_t* d = out + g * (cells + 1);
+        for (int64_t c = 0; c <= cells; c++) d[c] = BIG;
+        int64_t head = 0, tail = 0;
+        d[goals[g]] = 0;
+        queue[tail++] = goals[g];
+        while (head < tail) {
+            int64_t c = queue[head++];
+            for (int k = 0; k < 4; k++) {
+                int64_t q = c + steps[k];
+                if (q < 0 || q >= cells || !f[q] || d[q] != BIG) continue;
+                d[q] = d[c] + 1;
+                queue[tail++] = q;
+            }
+        }
+    }
+    return 0;
+}

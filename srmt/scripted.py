@@ -35,24 +35,54 @@ def path_following_actions(env: GridEnv) -> torch.Tensor:
 
 
 class DistanceFields:
-    """Moves to a goal from every canvas cell, per (map, goal), computed in batches and cached."""
+    """Moves to a goal from every canvas cell, per (map, goal), computed in batches (``native``: pibt.c's
+    queue BFS, else PyTorch's ``bfs_distances``) and cached, at most ``cache_size`` of them."""
 
-    def __init__(self, env: GridEnv):
+    def __init__(self, env: GridEnv, native: ctypes.CDLL | None = None, cache_size: int = 8192):
         self.env = env
         self.cache: dict[tuple[int, int], np.ndarray] = {}
         self.base = torch.full((env.cells + 1,), 1 << 30, dtype=torch.int32)
+        self.native = native
+        self.cache_size = cache_size
+        self.addresses: dict[tuple[int, int], int] = {}
 
     def get(self, b: np.ndarray, goals: np.ndarray) -> list[np.ndarray]:
+        return self.lookup(b, goals)[0]
+
+    def lookup(self, b: np.ndarray, goals: np.ndarray) -> tuple[list[np.ndarray], list[int]]:
+        """The fields of environments ``b`` and canvas ``goals``, and their memory addresses (for pibt.c)."""
         env = self.env
         keys = [(env.map_keys[int(e)], int(g)) for e, g in zip(b, goals)]
         missing: dict[tuple[int, int], int] = {}
         for key, e in zip(keys, b):
             if key not in self.cache:
                 missing.setdefault(key, int(e))
-        if missing:
+        if missing and len(self.cache) + len(missing) > self.cache_size:  # lifelong goals keep coming
+            self.cache.clear()
+            self.addresses.clear()
+            missing = {}
+            for key, e in zip(keys, b):
+                missing.setdefault(key, int(e))
+        if missing and self.native is not None:
+            self.cache.update(zip(missing, self._native(list(missing.values()), [k[1] for k in missing])))
+        elif missing:
             fields = map_fields(env, list(missing), list(missing.values()), bfs_distances, self.base)
             self.cache.update({k: v.cpu().numpy() for k, v in fields.items()})
-        return [self.cache[k] for k in keys]
+        for key in missing:
+            self.addresses[key] = self.cache[key].ctypes.data
+        return [self.cache[k] for k in keys], [self.addresses[k] for k in keys]
+
+    def _native(self, envs: list[int], goals: list[int]) -> np.ndarray:
+        """(len(goals), cells + 1) int32 fields from pibt.c, on the canvases of environments ``envs``."""
+        env = self.env
+        free = np.ascontiguousarray((env.obstacles[:, : env.cells] == 0).cpu().numpy()).view(np.uint8)
+        out = np.empty((len(goals), env.cells + 1), np.int32)
+        queue = np.empty(env.cells, np.int64)
+        e, g = np.asarray(envs, np.int64), np.asarray(goals, np.int64)
+        args = [a.ctypes.data_as(ctypes.c_void_p) for a in (free, e, g, out, queue)]
+        self.native.bfs_fields(args[0], ctypes.c_int64(env.cells), ctypes.c_int64(env.W), args[1], args[2],
+                               ctypes.c_int64(len(goals)), args[3], args[4])  # fmt: skip
+        return out
 
 
 class PIBT:
@@ -73,10 +103,10 @@ class PIBT:
         self.tie = np.stack([rng.random(env.N) for rng in self.rngs])  # (B, N)
         self.priority = self.tie.copy()
         self.last_goal = env.goal.cpu().numpy().copy()
-        self.distances = DistanceFields(env)
         self.moves = {0: 0, -env.W: 1, env.W: 2, -1: 3, 1: 4}  # canvas step -> action
         # pibt.c where it builds (``native``), the same decisions as ``pibt_step`` below, the reference
         self.native = _pibt_library() if native else None
+        self.distances = DistanceFields(env, self.native)
         if self.native is not None:
             self._buffers = (np.full(env.cells + 1, -1, np.int64), np.full(env.cells + 1, -1, np.int64))
             self._steps = np.array([0, -env.W, env.W, -1, 1], np.int64)
@@ -90,30 +120,34 @@ class PIBT:
         self.priority = np.where((pos == goal) | new_goal, self.tie, self.priority + 1)
         self.last_goal = goal.copy()
         b_ids, n_ids = np.nonzero(active)
-        dist: dict[int, dict[int, np.ndarray]] = {}  # environment -> agent -> distance field of its goal
-        for b, n, field in zip(b_ids.tolist(), n_ids.tolist(), self.distances.get(b_ids, goal[b_ids, n_ids])):
-            dist.setdefault(b, {})[n] = field
+        fields, addresses = self.distances.lookup(b_ids, goal[b_ids, n_ids])
         actions = np.zeros((env.B, env.N), dtype=np.int64)
-        steps = (0, -env.W, env.W, -1, 1)
-        for b, fields in dist.items():
-            if self.native is not None:
-                agents, cells = self._native_step(pos[b], free[b], fields, self.priority[b], self.rngs[b])
+        if self.native is not None:
+            table = np.zeros((env.B, env.N), np.uint64)  # each planned agent's distance field, by address
+            table[b_ids, n_ids] = addresses
+            for b in np.unique(b_ids).tolist():
+                agents = n_ids[b_ids == b]
+                cells = self._native_step(pos[b], free[b], agents, table[b], self.priority[b], self.rngs[b])
                 delta = cells - pos[b, agents]
                 for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
                     actions[b, agents[delta == d]] = action
-                continue
+            return torch.from_numpy(actions).to(env.device)
+        dist: dict[int, dict[int, np.ndarray]] = {}  # environment -> agent -> distance field of its goal
+        for b, n, field in zip(b_ids.tolist(), n_ids.tolist(), fields):
+            dist.setdefault(b, {})[n] = field
+        steps = (0, -env.W, env.W, -1, 1)
+        for b, fields in dist.items():
             target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], self.rngs[b], steps)
             for i, c in target.items():
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)
 
-    def _native_step(self, pos: np.ndarray, free: np.ndarray, fields: dict[int, np.ndarray], priority: np.ndarray,
-                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-        """``pibt_step`` in C for one environment: the planned agents and their next cells."""
-        agents = np.fromiter(fields, np.int64, len(fields))
+    def _native_step(self, pos: np.ndarray, free: np.ndarray, agents: np.ndarray, dist: np.ndarray,
+                     priority: np.ndarray, rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+        """``pibt_step`` in C for one environment: the next cells of ``agents`` (ascending), whose distance
+        fields are at the addresses ``dist`` (N,)."""
         order = np.ascontiguousarray(agents[np.argsort(-priority[agents], kind="stable")])  # Python's sorted
-        dist = np.zeros(len(pos), np.uint64)  # each planned agent's distance field, by address
-        dist[agents] = [f.ctypes.data for f in fields.values()]
+        dist = np.ascontiguousarray(dist)
         target = np.full(len(pos), -1, np.int64)
         state = rng.bit_generator.state
         word = (1 << 64) - 1
@@ -126,12 +160,12 @@ class PIBT:
                                 for a in args])  # fmt: skip
         state["state"]["state"] = (int(words[0]) << 64) | int(words[1])
         rng.bit_generator.state = state
-        return agents, target[agents]
+        return target[agents]
 
 
 @functools.cache
 def _pibt_library() -> ctypes.CDLL | None:
-    return clib.build(Path(__file__).with_name("pibt.c"), ("pibt_step",))
+    return clib.build(Path(__file__).with_name("pibt.c"), ("pibt_step", "bfs_fields"))
 
 
 def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], agents: list[int],

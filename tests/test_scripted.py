@@ -85,3 +85,18 @@ def test_pibt_in_c_makes_the_python_references_decisions(task, agents):
     assert moved > 60 * agents  # the planners moved agents, so equal actions are not two idle policies
     for ra, rb in zip(planners[0].rngs, planners[1].rngs):
         assert ra.bit_generator.state == rb.bit_generator.state
+
+
+def test_distance_fields_in_c_equal_pytorchs_bfs():
+    from srmt.scripted import DistanceFields, _pibt_library
+
+    if _pibt_library() is None:
+        pytest.skip("no C compiler")
+    env = eval_env([Case(0, s, 60, 32, "lifelong-mazes") for s in range(2)])
+    env.reset()
+    b, n = np.nonzero(np.ones((env.B, env.N), bool))
+    goals = env.goal.numpy()[b, n]
+    ours = DistanceFields(env, _pibt_library()).get(b, goals)
+    reference = DistanceFields(env).get(b, goals)
+    assert len(ours) == 64 and all(np.array_equal(x, y) for x, y in zip(ours, reference))
+    assert all(0 < int((x < 1 << 30).sum()) < x.size for x in ours)  # reachable cells and blocked ones
