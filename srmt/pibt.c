@@ -119,3 +119,28 @@ int bfs_fields(const uint8_t* free, int64_t cells, int64_t W, const int64_t* env
     }
     return 0;
 }
+
+// ``pibt_step`` for B environments of N agents at once: agent (b, i) is planned where ``active`` is set, in
+// the order of falling ``priority`` (ties by index); ``dist`` holds each planned agent's field address,
+// ``rng`` each environment's stream (B, 4), ``target`` (B, N) comes out (-1 for the agents not planned).
+int pibt_batch(int64_t B, int64_t N, int64_t cells, const int64_t* pos, const uint8_t* free, const uint8_t* active,
+               const int32_t* const* dist, const double* priority, const int64_t* steps, uint64_t* rng,
+               int64_t* target, int64_t* taken, int64_t* here, int64_t* order) {
+    for (int64_t b = 0; b < B; b++) {
+        const double* p = priority + b * N;
+        int64_t n = 0;
+        for (int64_t i = 0; i < N; i++) {  // stable insertion by falling priority: Python's sorted(key=-p)
+            if (!active[b * N + i]) continue;
+            int64_t j = n++;
+            while (j > 0 && -p[order[j - 1]] > -p[i]) {
+                order[j] = order[j - 1];
+                j--;
+            }
+            order[j] = i;
+        }
+        for (int64_t i = 0; i < N; i++) target[b * N + i] = -1;
+        pibt_step(pos + b * N, free + b * cells, dist + b * N, order, n, steps, target + b * N, taken, here,
+                  rng + 4 * b);
+    }
+    return 0;
+}

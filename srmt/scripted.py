@@ -45,6 +45,7 @@ class DistanceFields:
         self.native = native
         self.cache_size = cache_size
         self.addresses: dict[tuple[int, int], int] = {}
+        self.generation = 0  # counts the times the cache was emptied (addresses taken before are gone)
 
     def get(self, b: np.ndarray, goals: np.ndarray) -> list[np.ndarray]:
         return self.lookup(b, goals)[0]
@@ -60,6 +61,7 @@ class DistanceFields:
         if missing and len(self.cache) + len(missing) > self.cache_size:  # lifelong goals keep coming
             self.cache.clear()
             self.addresses.clear()
+            self.generation += 1
             missing = {}
             for key, e in zip(keys, b):
                 missing.setdefault(key, int(e))
@@ -110,6 +112,11 @@ class PIBT:
         if self.native is not None:
             self._buffers = (np.full(env.cells + 1, -1, np.int64), np.full(env.cells + 1, -1, np.int64))
             self._steps = np.array([0, -env.W, env.W, -1, 1], np.int64)
+            self._order = np.empty(env.N, np.int64)
+            self._table = np.zeros((env.B, env.N), np.uint64)  # see _field_table
+            self._table_goal = np.full((env.B, env.N), -1, np.int64)
+            self._table_keys = np.full(env.B, -1, np.int64)
+        self._words: np.ndarray | None = None  # (B, 4) the streams' PCG64 states while pibt.c draws from them
 
     def actions(self) -> torch.Tensor:
         env = self.env
@@ -119,19 +126,15 @@ class PIBT:
         new_goal = goal != self.last_goal
         self.priority = np.where((pos == goal) | new_goal, self.tie, self.priority + 1)
         self.last_goal = goal.copy()
-        b_ids, n_ids = np.nonzero(active)
-        fields, addresses = self.distances.lookup(b_ids, goal[b_ids, n_ids])
         actions = np.zeros((env.B, env.N), dtype=np.int64)
         if self.native is not None:
-            table = np.zeros((env.B, env.N), np.uint64)  # each planned agent's distance field, by address
-            table[b_ids, n_ids] = addresses
-            for b in np.unique(b_ids).tolist():
-                agents = n_ids[b_ids == b]
-                cells = self._native_step(pos[b], free[b], agents, table[b], self.priority[b], self.rngs[b])
-                delta = cells - pos[b, agents]
-                for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
-                    actions[b, agents[delta == d]] = action
+            target = self._native_step(pos, free, active, self._field_table(goal, active))
+            delta = np.where(target >= 0, target - pos, 0)
+            for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
+                actions[delta == d] = action
             return torch.from_numpy(actions).to(env.device)
+        b_ids, n_ids = np.nonzero(active)
+        fields = self.distances.get(b_ids, goal[b_ids, n_ids])
         dist: dict[int, dict[int, np.ndarray]] = {}  # environment -> agent -> distance field of its goal
         for b, n, field in zip(b_ids.tolist(), n_ids.tolist(), fields):
             dist.setdefault(b, {})[n] = field
@@ -142,30 +145,56 @@ class PIBT:
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)
 
-    def _native_step(self, pos: np.ndarray, free: np.ndarray, agents: np.ndarray, dist: np.ndarray,
-                     priority: np.ndarray, rng: np.random.Generator) -> np.ndarray:  # fmt: skip
-        """``pibt_step`` in C for one environment: the next cells of ``agents`` (ascending), whose distance
-        fields are at the addresses ``dist`` (N,)."""
-        order = np.ascontiguousarray(agents[np.argsort(-priority[agents], kind="stable")])  # Python's sorted
-        dist = np.ascontiguousarray(dist)
-        target = np.full(len(pos), -1, np.int64)
-        state = rng.bit_generator.state
-        word = (1 << 64) - 1
-        s, inc = state["state"]["state"], state["state"]["inc"]
-        words = np.array([s >> 64, s & word, inc >> 64, inc & word], np.uint64)
-        pos, free = np.ascontiguousarray(pos), np.ascontiguousarray(free).view(np.uint8)
+    def _field_table(self, goal: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """(B, N) addresses of each active agent's distance field, looked up again only for the agents whose
+        goal or map changed: a step of 1024 agents then asks the cache for a few fields, not 1024."""
+        env = self.env
+        keys = np.asarray(env.map_keys, np.int64)
+        stale = active & ((goal != self._table_goal) | (keys != self._table_keys)[:, None])
+        for _ in range(2):
+            b, n = np.nonzero(stale)
+            if len(b) == 0:
+                break
+            generation = self.distances.generation
+            self._table[b, n] = self.distances.lookup(b, goal[b, n])[1]
+            if self.distances.generation == generation:
+                break
+            stale = active.copy()  # the cache was emptied: every other address is gone with it
+        self._table_goal, self._table_keys = goal.copy(), keys
+        return self._table
+
+    def _native_step(self, pos: np.ndarray, free: np.ndarray, active: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """``pibt_step`` in C for every environment at once: (B, N) next cells, -1 where not planned. The
+        streams live in ``self._words`` meanwhile; ``sync_rngs`` writes them back into ``self.rngs``."""
+        env = self.env
+        if self._words is None:
+            word = (1 << 64) - 1
+            states = [rng.bit_generator.state["state"] for rng in self.rngs]
+            self._words = np.array([[s["state"] >> 64, s["state"] & word, s["inc"] >> 64, s["inc"] & word]
+                                    for s in states], np.uint64)  # fmt: skip
+        target = np.empty((env.B, env.N), np.int64)
         taken, here = self._buffers
-        args = (pos, free, dist, order, ctypes.c_int64(len(order)), self._steps, target, taken, here, words)
-        self.native.pibt_step(*[a if isinstance(a, ctypes.c_int64) else a.ctypes.data_as(ctypes.c_void_p)
-                                for a in args])  # fmt: skip
-        state["state"]["state"] = (int(words[0]) << 64) | int(words[1])
-        rng.bit_generator.state = state
-        return target[agents]
+        arrays = (np.ascontiguousarray(pos), np.ascontiguousarray(free).view(np.uint8),
+                  np.ascontiguousarray(active).view(np.uint8), np.ascontiguousarray(dist),
+                  np.ascontiguousarray(self.priority), self._steps, self._words, target, taken, here,
+                  self._order)  # fmt: skip
+        sizes = [ctypes.c_int64(v) for v in (env.B, env.N, env.cells)]
+        self.native.pibt_batch(*sizes, *[a.ctypes.data_as(ctypes.c_void_p) for a in arrays])
+        return target
+
+    def sync_rngs(self) -> None:
+        """Writes the C pass's streams back into the environments' numpy generators."""
+        if self._words is None:
+            return
+        for rng, (hi, lo, _, _) in zip(self.rngs, self._words.tolist()):
+            state = rng.bit_generator.state
+            state["state"]["state"] = (hi << 64) | lo
+            rng.bit_generator.state = state
 
 
 @functools.cache
 def _pibt_library() -> ctypes.CDLL | None:
-    return clib.build(Path(__file__).with_name("pibt.c"), ("pibt_step", "bfs_fields"))
+    return clib.build(Path(__file__).with_name("pibt.c"), ("pibt_step", "pibt_batch", "bfs_fields"))
 
 
 def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], agents: list[int],

@@ -60,10 +60,12 @@ def test_pibt_gets_through_congestion_that_stops_path_following():
     assert np.mean([r["avg_throughput"] for r in pibt]) > 3 * np.mean([r["avg_throughput"] for r in following])
 
 
-@pytest.mark.parametrize("task, agents", [("lifelong-mazes", 64), ("lifelong-warehouse", 128), ("crowd", 16)])
-def test_pibt_in_c_makes_the_python_references_decisions(task, agents):
+@pytest.mark.parametrize("task, agents, cache", [("lifelong-mazes", 64, 8192), ("lifelong-warehouse", 128, 8192),
+                                                 ("crowd", 16, 8192), ("lifelong-mazes", 64, 100)])  # fmt: skip
+def test_pibt_in_c_makes_the_python_references_decisions(task, agents, cache):
     """pibt.c against ``pibt_step`` (Python): the same actions at every step of whole episodes, and the
-    environments' random streams left in the same state, on congested lifelong maps and crowded corridors."""
+    environments' random streams left in the same state, on congested lifelong maps and crowded corridors,
+    also with a distance-field cache too small for one step's fields (emptied at every step)."""
     from srmt.scripted import _pibt_library
 
     if _pibt_library() is None:
@@ -73,6 +75,8 @@ def test_pibt_in_c_makes_the_python_references_decisions(task, agents):
     envs = [eval_env(cases), eval_env(cases)]
     planners = [PIBT(envs[0], torch.arange(3) + 5), PIBT(envs[1], torch.arange(3) + 5, native=False)]
     assert planners[0].native is not None and planners[1].native is None
+    for planner in planners:
+        planner.distances.cache_size = cache
     for env in envs:
         env.reset()
     moved = 0
@@ -83,6 +87,8 @@ def test_pibt_in_c_makes_the_python_references_decisions(task, agents):
         for env, actions in zip(envs, (a, b)):
             env.step(actions)
     assert moved > 60 * agents  # the planners moved agents, so equal actions are not two idle policies
+    planners[0].sync_rngs()
+    assert (planners[0].distances.generation > 10) == (cache == 100)
     for ra, rb in zip(planners[0].rngs, planners[1].rngs):
         assert ra.bit_generator.state == rb.bit_generator.state
 
