@@ -15,8 +15,9 @@ A learned policy sees the observation it was trained on (srmt's path channel, Fo
 needs the global map and every agent's goal: the algorithm's preprocessing wrapper keeps a one-environment
 mirror of our engine in step with pogema's grid (the same mirror ``srmt eval --backend pogema`` uses),
 and hands the algorithm the mirror's observation and activity instead of pogema's local views. Actions
-are the most likely ones (``greedy: false`` samples them from a stream seeded by the environment's
-seed). The environment's ``obs_radius`` must be the one the policy's task was trained with.
+are the most likely ones (``greedy: false`` samples them from a stream seeded by the algorithm config's
+``seed`` and ``torch_seed``). The environment's ``obs_radius`` must be the one the policy's task was trained
+with.
 """
 
 from __future__ import annotations
