@@ -238,7 +238,7 @@ def run_train_bench(
 
     from .config import preset
     from .models import CORES
-    from .ppo.trainer import Trainer
+    from .training import make_run
 
     results = []
     for core in cores or tuple(CORES):
@@ -246,7 +246,7 @@ def run_train_bench(
         # the trainer sets its own thread count: it must get the bench's
         cfg = replace(base, device=device, eval_every=0, threads=threads, model=replace(base.model, core=core))
         with tempfile.TemporaryDirectory() as tmp:
-            trainer = Trainer(cfg, tmp, progress=False)
+            trainer = make_run(cfg, tmp, progress=False)
             for _ in range(2):
                 trainer.update_once()
             before = resident_mb()
@@ -311,12 +311,12 @@ def run_torchrl_bench(seconds: float = 10.0, device: str = "cpu", as_json: bool 
 
     from .config import preset
     from .integrations.torchrl_ippo import train as torchrl_train
-    from .ppo.trainer import Trainer
+    from .training import make_run
 
     cfg = preset("bottleneck-directional")
     cfg = replace(cfg, device=device, eval_every=0, num_envs=64, minibatches=1, model=replace(cfg.model, core="empty"))
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(cfg, tmp, progress=False)
+        trainer = make_run(cfg, tmp, progress=False)
         trainer.update_once()
         ours = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=0, windows=WINDOWS)
     frames = max(1, int(ours * seconds))  # about as long as our side took
@@ -331,3 +331,37 @@ def run_torchrl_bench(seconds: float = 10.0, device: str = "cpu", as_json: bool 
                 f"{row['trainer']:<14} training (rollout + update) {row['train_agent_steps_per_s']:>10,} agent-steps/s"
             )
     return rows
+
+
+def run_expert_bench(seconds: float = 3.0, device: str = "cpu", as_json: bool = False, load: int = 0,
+                     envs: int = 16, agents: int = 64) -> list[dict]:  # fmt: skip
+    """PIBT's labels per second on the lifelong training mazes (``envs`` x ``agents``, soft, restart): every
+    agent's move planned once per engine step, by pibt.c and by the Python reference. Only the planning is
+    timed; the engine steps with the planned moves in between, so goals and congestion evolve as in an
+    imitation round."""
+    from .scripted import PIBT
+    from .tasks.lifelong import lifelong_train_env
+
+    results = []
+    for native in (True, False):
+        env = lifelong_train_env(envs, agents=agents, reward="follower", seed=0, device=device)
+        env.reset(seed=0)
+        expert = PIBT(env, torch.arange(envs), native=native)
+        env.step(expert.actions())  # warm-up: the first goals' distance fields
+        best = 0.0
+        for _ in range(WINDOWS):
+            planned, spent = 0, 0.0
+            while planned == 0 or spent < seconds / WINDOWS:
+                start = time.perf_counter()
+                actions = expert.actions()
+                spent += time.perf_counter() - start
+                planned += 1
+                env.step(actions)
+            best = max(best, planned * envs * agents / spent)
+        row = {"expert": "pibt-c" if native else "pibt-python", "labelled_agent_steps_per_s": round(best)}
+        results.append(row)
+        if not as_json:
+            print(f"{row['expert']:<12} labels {best:>12,.0f} agent-steps/s ({envs} x {agents} agents)", flush=True)
+    if as_json:
+        print(json.dumps({**_header("expert", device, load, envs=envs, agents=agents), "results": results}))
+    return results

@@ -12,21 +12,30 @@ from .parsing import count, parse_list
 
 def _bench(args: argparse.Namespace) -> int:
     from . import bench
-    from .ppo.trainer import resolve_device
+    from .loop import resolve_device
     from .threads import busy_load, set_threads
 
     if args.load < 0:
         raise ValueError(f"load: expected 0 or more busy processes, got {args.load}")
     device = str(resolve_device(args.device))  # cuda on a CPU build: a clear error before any work
     run = {"env": bench.run_env_bench, "models": bench.run_model_bench, "train": bench.run_train_bench,
-           "planner": bench.run_planner_bench, "torchrl": bench.run_torchrl_bench}[args.what]  # fmt: skip
+           "planner": bench.run_planner_bench, "torchrl": bench.run_torchrl_bench,
+           "expert": bench.run_expert_bench}[args.what]  # fmt: skip
     kwargs = dict(seconds=args.seconds, device=device, as_json=args.json, load=args.load)
-    if args.what in ("env", "planner", "torchrl") and args.cores is not None:
-        raise ValueError(f"cores: bench {args.what} measures the engine alone; --cores is for bench models and train")
-    if args.what not in ("env", "planner", "torchrl"):
+    alone = ("env", "planner", "torchrl", "expert")  # no policy in these
+    if args.what in alone and args.cores is not None:
+        raise ValueError(f"cores: bench {args.what} measures no policy; --cores is for bench models and train")
+    if args.preset is not None and args.what != "train":
+        raise ValueError(f"preset: bench {args.what} has fixed configurations; --preset is for bench train")
+    if args.what not in alone:
         kwargs["cores"] = _cores(args.cores)
     if args.what == "train":
         kwargs["threads"] = args.threads
+        if args.preset is not None:
+            from .config import preset
+
+            preset(args.preset)  # an unknown name: the one-line error before any work
+            kwargs["preset_name"] = args.preset
     with busy_load(args.load):
         set_threads(args.threads)  # after the load started, so an adaptive count sees it
         run(**kwargs)
@@ -51,8 +60,9 @@ def _export(args: argparse.Namespace) -> int:
         raise ValueError(f"check-episodes: expected 0 or more, got {args.check_episodes}")
     check_writable(Path(args.out), "out", is_dir=False)
     policy, cfg = policy_from_checkpoint(load_checkpoint(args.checkpoint))
-    if cfg.algo != "ppo":
-        raise ValueError(f"checkpoint: srmt export writes PPO policies (any core), not {cfg.algo}")
+    if cfg.algo not in ("ppo", "imitation"):
+        raise ValueError(f"checkpoint: srmt export writes actor-critic policies (PPO or imitation, any core), "
+                         f"not {cfg.algo}")  # fmt: skip
     path = export_policy(policy, cfg, args.out)
     print(f"wrote {path}")
     if args.check_episodes:
@@ -127,7 +137,8 @@ def _train(args: argparse.Namespace) -> int:
 
     main_process = from_environment().main
     if main_process:
-        method = f"core {cfg.model.core}" if cfg.algo == "ppo" else cfg.algo
+        core = f"core {cfg.model.core}"
+        method = {"ppo": core, "imitation": f"imitation, {core}"}.get(cfg.algo, cfg.algo)
         print(f"srmt train: preset {args.preset if not args.resume else '(resumed)'}, {method}, "
               f"reward {cfg.reward}, {cfg.total_steps:,} agent-steps -> {out}", file=sys.stderr)  # fmt: skip
     last = train(cfg, out, resume=args.resume, force=args.force)
@@ -176,10 +187,10 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.results import case_records, write_results
     from .eval.runner import evaluate, evaluate_in_pogema
     from .eval.suites import narrow_cases, parse_indices, parse_lengths, suite_cases
-    from .ppo.trainer import resolve_device
+    from .loop import resolve_device
     from .progress import progress_bar
     from .tasks import check_observation, check_policy_fits, suite_name
-    from .training import method_name, policy_from_checkpoint
+    from .training import algo_label, method_name, policy_from_checkpoint
 
     if args.lengths and args.suite:
         raise ValueError("lengths: give --lengths (custom corridors) or --suite NAME, not both")
@@ -216,7 +227,7 @@ def _eval(args: argparse.Namespace) -> int:
         check_policy_fits(cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}",
                           observation)  # fmt: skip
         meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower(),
-                    observation=observation, algo=cfg.algo)  # fmt: skip
+                    observation=observation, algo=algo_label(cfg))  # fmt: skip
         jobs.append((what, args.algorithm or method_name(cfg), policy, meta))
     names = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}
     jobs += [(what, names.get(what, what), None, {}) for what in args.scripted or []]
@@ -479,7 +490,7 @@ def _sweep(args: argparse.Namespace) -> int:
         write_progress,
     )
 
-    algos = parse_list(args.algos, "algos", valid=ALGOS)
+    algos = parse_list(args.algos, "algos", valid=ALGOS[:3])  # imitation has no sweep regime yet
     ppo_cores = _cores(args.cores)  # checked even when no PPO run uses them: a typo should not pass unseen
     cores = (list(ppo_cores) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
     rewards = parse_list(args.rewards, "rewards", valid=(*REWARD_NAMES, "follower"))  # follower: lifelong's
@@ -557,13 +568,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"srmt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks: agent-steps per second")
-    bench.add_argument("what", choices=["env", "models", "train", "planner", "torchrl"], help="what to benchmark")
+    bench.add_argument(
+        "what",
+        choices=["env", "models", "train", "planner", "torchrl", "expert"],
+        help="what to benchmark (expert: PIBT's labels per second)",
+    )
     bench.add_argument("--seconds", type=float, default=3.0, help="measuring time per configuration and side")
     bench.add_argument("--device", default="cpu", help="torch device for our side")
     bench.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     bench.add_argument("--load", type=int, default=0, help="busy-loop processes competing for the CPU meanwhile")
     bench.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: adapt to the load)")
     bench.add_argument("--cores", help="models and train: cores to measure, comma-separated (default: all)")
+    bench.add_argument("--preset", help="train: the preset to train (default bottleneck-sparse), e.g. "
+                       "imitation-lifelong-mazes")  # fmt: skip
     bench.set_defaults(func=_bench)
     from .config import PRESETS, add_config_flags
 

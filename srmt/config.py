@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from .imitation.config import ImitationConfig
 from .mamba.config import MambaConfig
 from .models.config import MODEL_SIZES, ModelConfig
 from .parsing import count
@@ -24,8 +25,9 @@ from .qplex.config import QplexConfig
 @dataclass(frozen=True)
 class TrainConfig:
     algo: str = "ppo"
-    """ppo (any core) | qplex (value-based, srmt/qplex) | mamba (model-based, srmt/mamba); QPLEX and MAMBA
-    ignore the PPO-only fields below"""
+    """ppo (any core) | qplex (value-based, srmt/qplex) | mamba (model-based, srmt/mamba) | imitation (of the
+    PIBT planner, any core: behaviour cloning then DAgger, srmt/imitation); the others ignore the PPO-only
+    fields below"""
     task: str = "bottleneck"
     """bottleneck (the 16 training maps) | crowd (those corridors with 2, 4, 6 and 8 agents, see
     srmt/tasks/crowd.py) | lifelong-mazes | lifelong-random (the POGEMA benchmark's training maps, restart,
@@ -80,9 +82,16 @@ class TrainConfig:
     stop_when_solved: int = 0
     """stop early once the training-map evaluation scored CSR 1.0 this many times in a row (0: never);
     srmt sweep applies one such rule to every run"""
+    init_from: str = ""
+    """a checkpoint or run folder whose policy weights start this run (fine-tuning, e.g. PPO from an
+    imitation policy); its model must be this run's"""
+    init_algo: str = ""
+    """set from init_from's checkpoint: the algorithm(s) that trained the starting weights (records name
+    the run's algorithm e.g. imitation+ppo)"""
     model: ModelConfig = field(default_factory=ModelConfig)
     qplex: QplexConfig = field(default_factory=QplexConfig)
     mamba: MambaConfig = field(default_factory=MambaConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
 
     def validate(self) -> None:
         """One-line errors for values no run can use."""
@@ -118,6 +127,8 @@ class TrainConfig:
             self.qplex.validate()
         if self.algo == "mamba":
             self.mamba.validate()
+        if self.algo == "imitation":
+            self.imitation.validate()
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -159,9 +170,9 @@ def _fast(reward: str) -> TrainConfig:
     )
 
 
-ALGOS = ("ppo", "qplex", "mamba")  # PPO with any core, and the two external baselines
+ALGOS = ("ppo", "qplex", "mamba", "imitation")  # PPO with any core, the two external baselines, imitation
 # TrainConfig fields that are dataclasses of flags
-NESTED = {"model": ModelConfig, "qplex": QplexConfig, "mamba": MambaConfig}
+NESTED = {"model": ModelConfig, "qplex": QplexConfig, "mamba": MambaConfig, "imitation": ImitationConfig}
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")
 PRESETS: dict[str, TrainConfig] = {}
 for _r in REWARD_NAMES:
@@ -190,6 +201,14 @@ PRESETS["follower-lite"] = TrainConfig(
     total_steps=20_447_232, lr=1.3347456146776084e-4, target_kl=0.008, gamma=0.9716217557830402,
     entropy_coef=0.01565534270884748, eval_every=100, eval_seeds=1, checkpoint_every=50,
     model=MODEL_SIZES["follower-lite"],
+)  # fmt: skip
+# Imitation of PIBT on the lifelong mazes (srmt/imitation): the lifelong-mazes-small network; a round is
+# 128 steps (the benchmark's maze episodes) of 16 training mazes x 64 agents from a fresh start; two
+# rounds of behaviour cloning, then DAgger with the expert's share halving each round; per round
+# 2 x 4 batches of 4 environment-rounds from the aggregate of the last 16 rounds; 60 rounds.
+PRESETS["imitation-lifelong-mazes"] = replace(
+    PRESETS["lifelong-mazes-small"], algo="imitation", rollout=128, episode_steps=128, lr=1e-3, epochs=2,
+    total_steps=16 * 64 * 128 * 60, eval_every=5, checkpoint_every=5, keep_checkpoints=1,
 )  # fmt: skip
 PRESETS["lifelong-mazes-authors"] = replace(
     PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000, model=MODEL_SIZES["lifelong-authors"]

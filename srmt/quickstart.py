@@ -15,9 +15,8 @@ from .eval.plots import generalisation
 from .eval.results import case_records, markdown_report, write_results
 from .eval.runner import evaluate
 from .eval.suites import suite_cases
-from .ppo.trainer import Trainer
 from .tasks import QUICK_LENGTHS
-from .training import policy_from_checkpoint
+from .training import make_run, policy_from_checkpoint
 from .viz.render import render_episode, write_episode
 
 ANIMATION_LENGTH = 50
@@ -47,7 +46,7 @@ def quickstart(
             shutil.rmtree(run)
         start = time.perf_counter()
         print(f"quickstart: training {core.upper()} ({reward} reward, {steps:,} agent-steps) -> {run}", file=sys.stderr)
-        Trainer(cfg, run, progress=progress).run()
+        make_run(cfg, run, progress=progress).run()
         # The policy kept is the one that did best on the training maps (sampled), else the last one.
         best = run / "best.pt"
         data = load_checkpoint(best if best.exists() else run)

@@ -158,7 +158,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     from .eval.results import case_records, write_results
     from .eval.runner import evaluate
     from .eval.suites import suite_cases
-    from .training import make_trainer, policy_from_checkpoint
+    from .training import algo_label, make_run, policy_from_checkpoint
 
     folder = work / spec.name
     cfg = regime_config(spec, total_steps, threads)
@@ -167,7 +167,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         unpark(parked, folder)
         print(f"srmt sweep: {spec.name}: resuming from its parked checkpoint in {parked}", file=sys.stderr)
     resume = bool(list_checkpoints(folder / "checkpoints"))
-    trainer = make_trainer(cfg, folder, resume=resume, progress=False, force=not resume)
+    trainer = make_run(cfg, folder, resume=resume, progress=False, force=not resume)
     with WallClock(folder / "sweep_wall_s.json", resume) as clock:
         last = trainer.run()
     train_s = clock.total()
@@ -182,7 +182,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     eval_s = time.perf_counter() - start
     records = case_records(cases, results, algorithm=spec.algorithm, suite=suite, greedy=False, backend="srmt",
                            reward=spec.reward, train_seed=spec.seed, core=spec.core, regime=spec.regime,
-                           observation=cfg.model.observation, algo=cfg.algo,
+                           observation=cfg.model.observation, algo=algo_label(cfg),
                            checkpoint=f"{spec.name}/{best.name}")  # fmt: skip
     write_results(records, out / "records" / f"{spec.name}.json.gz", indent=None, csv_too=False)
     curve = learning_curve(folder)
@@ -574,7 +574,7 @@ def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: 
     import tempfile
 
     from .threads import threads_per_job
-    from .training import make_trainer
+    from .training import make_run
 
     threads = threads_per_job(jobs)
     speeds: dict[tuple[str, str], float] = {}
@@ -586,7 +586,7 @@ def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: 
         with tempfile.TemporaryDirectory() as tmp:
             from .bench import calls_per_second
 
-            trainer = make_trainer(cfg, tmp, progress=False)
+            trainer = make_run(cfg, tmp, progress=False)
             speeds[key] = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=1)
     seconds_total = sum(regime_config(s, total_steps).total_steps / speeds[(s.regime, s.core)] for s in specs)
     return {"speeds": {f"{r}/{c}": round(v) for (r, c), v in speeds.items()}, "hours": seconds_total / jobs / 3600}

@@ -1,5 +1,5 @@
 """The algorithms behind ``srmt train``: PPO (the default, with any core), QPLEX and MAMBA, chosen by
-``TrainConfig.algo``. One place builds a trainer or a checkpoint's acting network for either, so that
+``TrainConfig.algo``. One place builds a training run or a checkpoint's acting network for each, so that
 ``srmt eval/report/plot/render`` and the sweep take every checkpoint alike."""
 
 from __future__ import annotations
@@ -15,8 +15,15 @@ from .config import TrainConfig
 
 
 def method_name(cfg: TrainConfig) -> str:
-    """The method's name in records and tables: QPLEX, or the PPO policy's core (SRMT, RMT, ...)."""
-    return cfg.algo.upper() if cfg.algo != "ppo" else cfg.model.core.upper()
+    """The method's name in records and tables: QPLEX, MAMBA, or the actor-critic's core (SRMT, RMT, ...) for
+    PPO and imitation (records name the algorithm beside it)."""
+    return cfg.model.core.upper() if cfg.algo in ("ppo", "imitation") else cfg.algo.upper()
+
+
+def algo_label(cfg: TrainConfig) -> str:
+    """The algorithm in records: ``ppo``, ``imitation``, or a chain such as ``imitation+ppo`` for a run
+    that started from another's weights."""
+    return f"{cfg.init_algo}+{cfg.algo}" if cfg.init_algo else cfg.algo
 
 
 def build_policy(cfg: TrainConfig) -> nn.Module:
@@ -45,17 +52,33 @@ def policy_from_checkpoint(data: dict, device: torch.device | str = "cpu") -> tu
     return policy, cfg
 
 
-def make_trainer(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False):
-    if cfg.algo == "qplex":
-        from .qplex.trainer import QplexTrainer as Trainer
-    elif cfg.algo == "mamba":
-        from .mamba.trainer import MambaTrainer as Trainer
-    else:
-        from .ppo.trainer import Trainer
-    return Trainer(cfg, out, resume=resume, progress=progress, force=force)
+def learner_class(algo: str):
+    """The learner of ``TrainConfig.algo`` (imported on demand: each brings its own modules)."""
+    if algo == "qplex":
+        from .qplex.learner import QPLEX
+
+        return QPLEX
+    if algo == "mamba":
+        from .mamba.learner import MAMBA
+
+        return MAMBA
+    if algo == "imitation":
+        from .imitation.learner import Imitation
+
+        return Imitation
+    from .ppo.learner import PPO
+
+    return PPO
+
+
+def make_run(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False):
+    """The training run of ``cfg`` in the folder ``out`` (``.run()`` trains it)."""
+    from .loop import TrainingRun
+
+    return TrainingRun(cfg, learner_class(cfg.algo), out, resume=resume, progress=progress, force=force)
 
 
 def train(
     cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
 ) -> dict[str, float]:
-    return make_trainer(cfg, out, resume=resume, progress=progress, force=force).run()
+    return make_run(cfg, out, resume=resume, progress=progress, force=force).run()

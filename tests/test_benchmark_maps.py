@@ -39,16 +39,16 @@ def test_lifelong_training_runs_on_the_training_maps(tmp_path):
     from dataclasses import replace
 
     from srmt.config import preset
-    from srmt.ppo.trainer import Trainer
     from srmt.runlog import read_log
     from srmt.tasks import lifelong_train_env
+    from srmt.training import make_run
 
     env = lifelong_train_env(3, agents=8, episode_steps=16, seed=1)
     env.reset(seed=1)
     assert env.exists.sum(1).tolist() == [8, 8, 8] and env.on_target == "restart" and env.r == 5
     cfg = replace(preset("lifelong-mazes-small"), num_envs=2, agents=8, episode_steps=16, minibatches=2,
                   total_steps=2 * 8 * 8 * 4, eval_every=2, eval_seeds=1, threads=1)  # fmt: skip
-    Trainer(cfg, tmp_path / "run", progress=False).run()
+    make_run(cfg, tmp_path / "run", progress=False).run()
     rows = read_log(tmp_path / "run")
     assert any("charts/eval_throughput" in r for r in rows) and (tmp_path / "run" / "best.pt").exists()
     assert rows[-1]["charts/episodes"] >= 0 and rows[-1]["agent_steps"] == 2 * 8 * 8 * 4

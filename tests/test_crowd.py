@@ -92,12 +92,12 @@ def test_crowd_preset_trains_and_evaluates_on_its_training_maps(tmp_path):
     from dataclasses import replace
 
     from srmt.config import preset
-    from srmt.ppo.trainer import Trainer
     from srmt.runlog import read_log
+    from srmt.training import make_run
 
     cfg = replace(preset("crowd-sparse"), num_envs=8, minibatches=2, total_steps=8 * 5 * 8 * 2, eval_every=2,
                   eval_seeds=1, threads=1)  # fmt: skip
-    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    trainer = make_run(cfg, tmp_path / "run", progress=False)
     assert trainer.steps_per_update == 8 * (2 + 4 + 6 + 8) // 4 * 8  # agents counted over the mixed batch
     trainer.run()
     evals = [r for r in read_log(tmp_path / "run") if "charts/eval_CSR" in r]

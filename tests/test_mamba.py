@@ -15,10 +15,10 @@ from srmt.checkpoint import load_checkpoint
 from srmt.config import preset
 from srmt.mamba.agent import MambaAgent
 from srmt.mamba.config import MambaConfig
+from srmt.mamba.learner import MAMBA
 from srmt.mamba.networks import SMALL_TEAM, AgentAttention, balanced_kl, sample_categoricals
 from srmt.mamba.replay import SequenceReplay
-from srmt.mamba.trainer import MambaTrainer
-from srmt.training import make_trainer, policy_from_checkpoint
+from srmt.training import make_run, policy_from_checkpoint
 
 TINY = MambaConfig(mamba_hidden=16, deterministic=16, categoricals=4, classes=3, attention_layers=1, attention_heads=2,
                    seq_length=5, batch_seqs=6, horizon=4, min_buffer=10, model_epochs=1, agent_epochs=1,
@@ -167,31 +167,31 @@ def test_replay_sequences_never_cross_the_write_head():
 
 def _bottleneck_trainer(tmp_path, **mamba):
     cfg = replace(preset("mamba-small-sparse"), num_envs=4, rollout=8, eval_every=0, mamba=replace(TINY, **mamba))
-    return make_trainer(cfg, tmp_path / "run", progress=False)
+    return make_run(cfg, tmp_path / "run", progress=False)
 
 
 def test_imagined_rollouts_keep_shapes_and_agent_masks(tmp_path):
     trainer = _bottleneck_trainer(tmp_path)
-    trainer.worker.collect(12)
-    seq = trainer.replay.sample(6, 5, trainer.sampler)
+    trainer.learner.worker.collect(12)
+    seq = trainer.learner.replay.sample(6, 5, trainer.learner.sampler)
     seq["alive"][:, :3, 1] = False  # the second agent has left in half the sequences
     seq["alive"][0, 5] = False  # and nobody is on the board at one start: no world for it
-    im = trainer.imagine(seq)
+    im = trainer.learner.imagine(seq)
     M = 5 * 6 - 1
     F = TINY.feature
     assert im["feature"].shape == (TINY.horizon + 1, M, 2, F) and im["action"].shape == (TINY.horizon, M, 2)
     assert im["reward"].shape == im["discount"].shape == (TINY.horizon, M)
     assert im["alive"].shape == (M, 2) and int((~im["alive"][:, 1]).sum()) == 5 * 3
     assert bool((im["discount"] >= 0).all()) and bool((im["discount"] <= 1).all())
-    losses = trainer._agent_step()
+    losses = trainer.learner._agent_step()
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
 
 
 def test_imagined_reward_and_discount_follow_each_transition(tmp_path):
     # predicted from [z before the step, h after it], as the world model is trained (model_loss)
     trainer = _bottleneck_trainer(tmp_path)
-    trainer.worker.collect(12)
-    im = trainer.imagine(trainer.replay.sample(6, 5, trainer.sampler))
+    trainer.learner.worker.collect(12)
+    im = trainer.learner.imagine(trainer.learner.replay.sample(6, 5, trainer.learner.sampler))
     f, S, model = im["feature"], TINY.stoch, trainer.policy.model
     after = torch.cat([f[:-1, ..., :S], f[1:, ..., S:]], -1)  # (H, M, N, F)
     weight = im["alive"].float() / im["alive"].sum(1, keepdim=True)
@@ -206,18 +206,18 @@ def test_imagined_reward_and_discount_follow_each_transition(tmp_path):
 def test_returns_bootstrap_from_the_critic_as_the_last_update_left_it(tmp_path, monkeypatch):
     import copy
 
-    from srmt.mamba import trainer as mamba_trainer
+    from srmt.mamba import learner as mamba_learner
 
     trainer = _bottleneck_trainer(tmp_path)
-    trainer.worker.collect(12)
-    trainer._agent_step()  # a first update, so that the critic is no longer its initialisation
+    trainer.learner.worker.collect(12)
+    trainer.learner._agent_step()  # a first update, so that the critic is no longer its initialisation
     seen: dict = {}
-    imagine, returns = trainer.imagine, mamba_trainer.lambda_returns
-    trainer.imagine = lambda seq: seen.setdefault("im", imagine(seq))
-    monkeypatch.setattr(mamba_trainer, "lambda_returns",
+    imagine, returns = trainer.learner.imagine, mamba_learner.lambda_returns
+    trainer.learner.imagine = lambda seq: seen.setdefault("im", imagine(seq))
+    monkeypatch.setattr(mamba_learner, "lambda_returns",
                         lambda r, d, value, g, lam: returns(r, d, seen.setdefault("value", value), g, lam))  # fmt: skip
     critic = copy.deepcopy(trainer.policy.critic)
-    trainer._agent_step()
+    trainer.learner._agent_step()
     im = seen["im"]
     H1, M, N, _ = im["feature"].shape
     with torch.no_grad():
@@ -229,12 +229,14 @@ def test_returns_bootstrap_from_the_critic_as_the_last_update_left_it(tmp_path, 
 
 def test_dropout_acts_in_world_model_updates_only(tmp_path):
     trainer = _bottleneck_trainer(tmp_path, mamba_dropout=0.5)
-    trainer.worker.collect(12)
-    seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
+    trainer.learner.worker.collect(12)
+    seq = trainer.learner.replay.sample(6, 5, torch.Generator().manual_seed(0))
 
     def imagined(seed: int) -> torch.Tensor:
-        trainer.sampler.manual_seed(seed)  # the draws of z and actions; dropout would draw from torch's global RNG
-        return trainer.imagine(seq)["feature"]
+        trainer.learner.sampler.manual_seed(
+            seed
+        )  # the draws of z and actions; dropout would draw from torch's global RNG
+        return trainer.learner.imagine(seq)["feature"]
 
     trainer.policy.train()  # as an evaluation leaves it
     trainer.update_once()  # collects (and trains once enough episodes have finished)
@@ -242,10 +244,10 @@ def test_dropout_acts_in_world_model_updates_only(tmp_path):
     torch.testing.assert_close(imagined(3), imagined(3), rtol=0, atol=0)
     trainer.policy.model.train()
     assert not torch.equal(imagined(3), imagined(3))  # the check above can fail
-    modes, model_loss = [], trainer.model_loss
-    trainer.model_loss = lambda seq: (modes.append(trainer.policy.model.training), model_loss(seq))[1]
+    modes, model_loss = [], trainer.learner.model_loss
+    trainer.learner.model_loss = lambda seq: (modes.append(trainer.policy.model.training), model_loss(seq))[1]
     trainer.policy.model.eval()
-    trainer._model_step()
+    trainer.learner._model_step()
     assert modes == [True] and not trainer.policy.model.training  # dropout in the update, and only there
 
 
@@ -254,13 +256,13 @@ def test_world_model_fits_a_fixed_batch(tmp_path):
     # 8 x 8 categoricals and width 32: TINY's 4 x 3 latent is too small to carry the observations
     trainer = _bottleneck_trainer(tmp_path, model_lr=3e-3, mamba_dropout=0.0, categoricals=8, classes=8,
                                   mamba_hidden=32, deterministic=32)  # fmt: skip
-    trainer.worker.collect(40)
-    seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
-    first, before = trainer.model_loss(seq)
+    trainer.learner.worker.collect(40)
+    seq = trainer.learner.replay.sample(6, 5, torch.Generator().manual_seed(0))
+    first, before = trainer.learner.model_loss(seq)
     for _ in range(150):
-        loss, _ = trainer.model_loss(seq)
-        trainer._step(trainer.optimizer, trainer.policy.model.parameters(), loss, "loss")
-    last, after = trainer.model_loss(seq)
+        loss, _ = trainer.learner.model_loss(seq)
+        trainer.learner._step(trainer.learner.optimizer, trainer.policy.model.parameters(), loss, "loss")
+    last, after = trainer.learner.model_loss(seq)
     assert float(last.detach()) < float(first.detach()) / 3, (before, after)
     # Reconstruction falls as the posterior takes information in (the KL rises from ~0 as it does);
     # the action behind a step cannot always be told from its outcome (a blocked move looks like a
@@ -274,12 +276,12 @@ def test_reconstruction_loss_sums_over_the_observation_features(tmp_path):
     # a decoder that predicts zeros: each feature of value x costs smooth-L1(x, 0), summed over the
     # features and averaged over agent-steps on the board (the authors' rec_loss)
     trainer = _bottleneck_trainer(tmp_path)
-    trainer.worker.collect(12)
-    seq = trainer.replay.sample(6, 5, torch.Generator().manual_seed(0))
+    trainer.learner.worker.collect(12)
+    seq = trainer.learner.replay.sample(6, 5, torch.Generator().manual_seed(0))
     with torch.no_grad():
         trainer.policy.model.decoder_out.weight.zero_()
         trainer.policy.model.decoder_out.bias.zero_()
-    _, parts = trainer.model_loss(seq)
+    _, parts = trainer.learner.model_loss(seq)
     x = seq["obs"].abs()
     per_step = torch.where(x < 1, 0.5 * x**2, x - 0.5).sum(-1)  # (L, B, N)
     alive = seq["alive"]
@@ -292,21 +294,25 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
     run = tmp_path / "run"
     cfg = replace(preset("mamba-smoke"), total_steps=16 * 6 * 8, checkpoint_every=4, threads=1,
                   mamba=replace(preset("mamba-smoke").mamba, min_buffer=100))  # fmt: skip
-    first = make_trainer(cfg, run, progress=False)
+    first = make_run(cfg, run, progress=False)
     first.run()
-    assert first.rounds > 0
+    assert first.learner.rounds > 0
     data = load_checkpoint(run)
     policy, saved = policy_from_checkpoint(data)
     assert isinstance(policy, MambaAgent) and saved == cfg
     for k, v in first.policy.state_dict().items():
         torch.testing.assert_close(policy.state_dict()[k], v)
-    resumed = make_trainer(replace(cfg, total_steps=16 * 6 * 12), run, resume=True, progress=False)
-    assert (resumed.update, resumed.episodes, resumed.rounds) == (8, first.episodes, first.rounds)
-    assert resumed.entropy == first.entropy
+    resumed = make_run(replace(cfg, total_steps=16 * 6 * 12), run, resume=True, progress=False)
+    assert (resumed.update, resumed.learner.episodes, resumed.learner.rounds) == (
+        8,
+        first.learner.episodes,
+        first.learner.rounds,
+    )
+    assert resumed.learner.entropy == first.learner.entropy
     resumed.run()
     assert load_checkpoint(run)["update"] == 12
     rows = list(csv.DictReader((run / "log.csv").open()))  # MAMBA's own losses in the CSV, not PPO's
-    assert all(rows[-1][f"losses/{k}"] for k in MambaTrainer.LOSS_KEYS) and "losses/policy" not in rows[0]
+    assert all(rows[-1][f"losses/{k}"] for k in MAMBA.LOSS_KEYS) and "losses/policy" not in rows[0]
 
 
 def test_train_and_eval_cli_take_mamba(tmp_path):
@@ -325,6 +331,6 @@ def test_train_and_eval_cli_take_mamba(tmp_path):
 @pytest.mark.slow
 def test_mamba_learns_the_corridor(tmp_path):
     run = tmp_path / "run"
-    make_trainer(replace(preset("mamba-smoke"), total_steps=16 * 6 * 300, threads=1), run, progress=False).run()
+    make_run(replace(preset("mamba-smoke"), total_steps=16 * 6 * 300, threads=1), run, progress=False).run()
     csr = [json.loads(line).get("charts/CSR", 0.0) for line in (run / "log.jsonl").read_text().splitlines()]
     assert csr[0] < 0.2 and max(csr) >= 0.9, csr

@@ -16,11 +16,11 @@ from srmt.checkpoint import load_checkpoint
 from srmt.config import preset
 from srmt.eval.runner import evaluate_policy
 from srmt.qplex.agent import QAgent
+from srmt.qplex.learner import QPLEX
 from srmt.qplex.mixer import DuplexMixer
 from srmt.qplex.replay import EpisodeReplay
-from srmt.qplex.trainer import QplexTrainer
 from srmt.tasks import corridor_train_env
-from srmt.training import make_trainer, policy_from_checkpoint
+from srmt.training import make_run, policy_from_checkpoint
 
 
 @pytest.mark.parametrize("agents, layers", [(2, 1), (3, 3)])
@@ -115,36 +115,36 @@ def test_collector_keeps_truncations_apart_from_arrivals():
 def test_target_networks_copy_every_interval_of_episodes(tmp_path):
     cfg = replace(preset("qplex-smoke"), total_steps=16 * 6 * 40, qplex=replace(preset("qplex-smoke").qplex,
                   target_update_episodes=50))  # fmt: skip
-    trainer = make_trainer(cfg, tmp_path / "run", progress=False)
+    trainer = make_run(cfg, tmp_path / "run", progress=False)
     copies = []
-    original = trainer.update_targets
+    original = trainer.learner.update_targets
 
     def record():
-        copies.append(trainer.episodes)
+        copies.append(trainer.learner.episodes)
         original()
 
-    trainer.update_targets = record
+    trainer.learner.update_targets = record
     for _ in range(40):
-        before = trainer.last_target_update
+        before = trainer.learner.last_target_update
         trainer.update_once()
-        if trainer.gradient_steps and trainer.episodes - before >= 50:
-            assert copies and copies[-1] == trainer.episodes  # copied in the update that crossed the interval
+        if trainer.learner.gradient_steps and trainer.learner.episodes - before >= 50:
+            assert copies and copies[-1] == trainer.learner.episodes  # copied in the update that crossed the interval
     assert len(copies) >= 5 and all(b - a >= 50 for a, b in itertools.pairwise(copies))
 
     def same() -> bool:
-        pairs = ((trainer.policy, trainer.target_policy), (trainer.mixer, trainer.target_mixer))
+        pairs = ((trainer.policy, trainer.learner.target_policy), (trainer.learner.mixer, trainer.learner.target_mixer))
         return all(torch.equal(v, b.state_dict()[k]) for a, b in pairs for k, v in a.state_dict().items())
 
-    trainer.update_targets()
+    trainer.learner.update_targets()
     assert same()
-    batch = trainer.replay.sample(8, trainer.sampler)
-    assert trainer.td_loss(batch)[1]["target_dueling"] == 0.0  # same networks: the argmaxes agree
-    trainer._gradient_step()
+    batch = trainer.learner.replay.sample(8, trainer.learner.sampler)
+    assert trainer.learner.td_loss(batch)[1]["target_dueling"] == 0.0  # same networks: the argmaxes agree
+    trainer.learner._gradient_step()
     assert not same()  # learning moves the online networks only
     with torch.no_grad():
         for p in trainer.policy.q.parameters():
             p.add_(torch.randn_like(p))  # online argmaxes now differ from the target's
-    assert trainer.td_loss(batch)[1]["target_dueling"] < 0.0  # sum_i lambda_i A_i, never positive
+    assert trainer.learner.td_loss(batch)[1]["target_dueling"] < 0.0  # sum_i lambda_i A_i, never positive
 
 
 def corridor_success(policy) -> float:
@@ -154,33 +154,34 @@ def corridor_success(policy) -> float:
 
 
 def test_qplex_learns_the_corridor(tmp_path):
-    trainer = make_trainer(replace(preset("qplex-smoke"), threads=1), tmp_path / "run", progress=False)
+    trainer = make_run(replace(preset("qplex-smoke"), threads=1), tmp_path / "run", progress=False)
     assert corridor_success(trainer.policy) < 0.2
     trainer.run()
-    assert trainer.gradient_steps > 100
+    assert trainer.learner.gradient_steps > 100
     assert corridor_success(trainer.policy) >= 0.9
 
 
 def test_checkpoint_round_trip_and_resume(tmp_path):
     run = tmp_path / "run"
     cfg = replace(preset("qplex-smoke"), total_steps=16 * 6 * 20, checkpoint_every=10, threads=1)
-    first = make_trainer(cfg, run, progress=False)
+    first = make_run(cfg, run, progress=False)
     first.run()
     data = load_checkpoint(run)
     policy, saved = policy_from_checkpoint(data)
     assert isinstance(policy, QAgent) and saved == cfg
     for k, v in first.policy.state_dict().items():
         torch.testing.assert_close(policy.state_dict()[k], v)
-    resumed = make_trainer(replace(cfg, total_steps=16 * 6 * 30), run, resume=True, progress=False)
-    assert (resumed.update, resumed.episodes, resumed.gradient_steps) == (20, first.episodes, first.gradient_steps)
-    for mine, theirs in ((resumed.mixer, first.mixer), (resumed.target_mixer, first.target_mixer)):
+    resumed = make_run(replace(cfg, total_steps=16 * 6 * 30), run, resume=True, progress=False)
+    old, new = first.learner, resumed.learner
+    assert (resumed.update, new.episodes, new.gradient_steps) == (20, old.episodes, old.gradient_steps)
+    for mine, theirs in ((new.mixer, old.mixer), (new.target_mixer, old.target_mixer)):
         for k, v in theirs.state_dict().items():
             torch.testing.assert_close(mine.state_dict()[k], v)
-    assert resumed.replay.size == 0  # the buffer is not checkpointed: it refills
+    assert new.replay.size == 0  # the buffer is not checkpointed: it refills
     resumed.run()
-    assert load_checkpoint(run)["update"] == 30 and resumed.gradient_steps > first.gradient_steps
+    assert load_checkpoint(run)["update"] == 30 and new.gradient_steps > old.gradient_steps
     rows = list(csv.DictReader((run / "log.csv").open()))  # QPLEX's own losses in the CSV, not PPO's
-    assert all(rows[-1][f"losses/{k}"] for k in QplexTrainer.LOSS_KEYS) and "losses/policy" not in rows[0]
+    assert all(rows[-1][f"losses/{k}"] for k in QPLEX.LOSS_KEYS) and "losses/policy" not in rows[0]
 
 
 def test_train_and_eval_cli_take_qplex(tmp_path):

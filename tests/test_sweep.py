@@ -199,10 +199,10 @@ def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):
     from srmt.checkpoint import list_checkpoints, load_checkpoint
     from srmt.runlog import read_log
     from srmt.sweep import park, run_one
-    from srmt.training import make_trainer
+    from srmt.training import make_run
 
     spec, work, out = RunSpec("smoke", "sparse", "gru", 1), tmp_path / "work", tmp_path / "out"
-    first = make_trainer(regime_config(spec, 12800, threads=1), work / spec.name, progress=False)
+    first = make_run(regime_config(spec, 12800, threads=1), work / spec.name, progress=False)
     first.run()  # the first half of a 25,600-step run, then "the machine goes away"
     (work / spec.name / "sweep_wall_s.json").write_text('{"train_s": 12.0}')  # as WallClock keeps it
     assert park(work / spec.name, out / "inflight" / spec.name)
@@ -319,10 +319,10 @@ def test_a_park_holds_the_best_policy_as_weights_only(tmp_path):
 
     from srmt.checkpoint import list_checkpoints, load_checkpoint
     from srmt.sweep import park
-    from srmt.training import make_trainer
+    from srmt.training import make_run
 
     spec, run, parked = RunSpec("smoke", "sparse", "gru", 1), tmp_path / "run", tmp_path / "parked"
-    make_trainer(regime_config(spec, 12800, threads=1), run, progress=False).run()
+    make_run(regime_config(spec, 12800, threads=1), run, progress=False).run()
     newest = list_checkpoints(run / "checkpoints")[-1]
     shutil.copyfile(newest, run / "best.pt")  # as the trainer writes it: a whole checkpoint
     assert park(run, parked)

@@ -13,10 +13,10 @@ from conftest import srmt
 from srmt.checkpoint import CheckpointError, list_checkpoints, load_checkpoint
 from srmt.config import TrainConfig, preset
 from srmt.eval.runner import evaluate_policy
+from srmt.loop import TrainingError
 from srmt.ppo.gae import gae
-from srmt.ppo.trainer import Trainer, TrainingError
 from srmt.tasks import corridor_train_env
-from srmt.training import policy_from_checkpoint
+from srmt.training import make_run, policy_from_checkpoint
 
 
 def gae_reference(rewards, values, ends, next_value, gamma, lam):
@@ -58,7 +58,7 @@ def success(policy, greedy: bool) -> float:
 
 
 def test_smoke_preset_learns_the_corridor(tmp_path):
-    trainer = Trainer(smoke(tmp_path, total_steps=64 * 8 * 150), tmp_path / "run", progress=False)
+    trainer = make_run(smoke(tmp_path, total_steps=64 * 8 * 150), tmp_path / "run", progress=False)
     before = success(trainer.policy, greedy=False)
     trainer.run()
     after = success(trainer.policy, greedy=False)
@@ -73,16 +73,16 @@ def losses_of(run: Path) -> list[float]:
 def test_same_seed_same_losses(tmp_path):
     cfg = smoke(tmp_path, total_steps=64 * 8 * 12, log_every=3)
     for name in ("a", "b"):
-        Trainer(cfg, tmp_path / name, progress=False).run()
+        make_run(cfg, tmp_path / name, progress=False).run()
     assert losses_of(tmp_path / "a") == losses_of(tmp_path / "b")
-    Trainer(replace(cfg, seed=2), tmp_path / "c", progress=False).run()
+    make_run(replace(cfg, seed=2), tmp_path / "c", progress=False).run()
     assert losses_of(tmp_path / "a") != losses_of(tmp_path / "c")
 
 
 def test_checkpoints_atomic_kept_and_resumable(tmp_path):
     run = tmp_path / "run"
     cfg = smoke(tmp_path, total_steps=64 * 8 * 10, checkpoint_every=2, keep_checkpoints=2, log_every=5)
-    Trainer(cfg, run, progress=False).run()
+    make_run(cfg, run, progress=False).run()
     found = list_checkpoints(run / "checkpoints")
     assert [p.name for p in found] == ["ckpt_000000000008.pt", "ckpt_000000000010.pt"]
     assert not list((run / "checkpoints").glob("*.tmp"))
@@ -92,34 +92,34 @@ def test_checkpoints_atomic_kept_and_resumable(tmp_path):
     assert saved == cfg
     # Resume for 4 more updates: the counters carry on from the checkpoint.
     more = replace(cfg, total_steps=64 * 8 * 14)
-    resumed = Trainer(more, run, resume=True, progress=False)
+    resumed = make_run(more, run, resume=True, progress=False)
     assert resumed.update == 10
     resumed.run()
     assert load_checkpoint(run)["update"] == 14
-    torch.testing.assert_close(resumed.optimizer.param_groups[0]["lr"], cfg.lr)
+    torch.testing.assert_close(resumed.learner.optimizer.param_groups[0]["lr"], cfg.lr)
 
 
 def test_a_fresh_run_never_overwrites_an_existing_one(tmp_path):
     run = tmp_path / "run"
     cfg = smoke(tmp_path, total_steps=64 * 8 * 2, checkpoint_every=2)
-    Trainer(cfg, run, progress=False).run()
+    make_run(cfg, run, progress=False).run()
     with pytest.raises(ValueError, match="already holds a run; continue it with --resume"):
-        Trainer(cfg, run, progress=False)
+        make_run(cfg, run, progress=False)
 
 
 def test_resume_refuses_another_model(tmp_path):
     run = tmp_path / "run"
     cfg = smoke(tmp_path, total_steps=64 * 8 * 2, checkpoint_every=2)
-    Trainer(cfg, run, progress=False).run()
+    make_run(cfg, run, progress=False).run()
     other = replace(cfg, model=replace(cfg.model, core="rmt"))
     with pytest.raises(ValueError, match="resume: the run .* was made with model="):
-        Trainer(other, run, resume=True, progress=False)
+        make_run(other, run, resume=True, progress=False)
 
 
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
     run = tmp_path / "run"
-    trainer = Trainer(smoke(tmp_path, total_steps=64 * 8 * 6, checkpoint_every=2), run, progress=False)
-    original = trainer._optimise
+    trainer = make_run(smoke(tmp_path, total_steps=64 * 8 * 6, checkpoint_every=2), run, progress=False)
+    original = trainer.learner._optimise
     calls = {"n": 0}
 
     def poisoned(*args):
@@ -129,7 +129,7 @@ def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
                 trainer.policy.critic.weight.fill_(float("nan"))
         return original(*args)
 
-    trainer._optimise = poisoned
+    trainer.learner._optimise = poisoned
     with pytest.raises(TrainingError, match=r"non-finite at update 4; .*ckpt_000000000002\.pt"):
         trainer.run()
     assert load_checkpoint(run)["update"] == 2

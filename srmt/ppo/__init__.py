@@ -1,1 +1,1 @@
-"""Synchronous PPO over the batched engine: rollout, GAE, loss, trainer."""
+"""Synchronous PPO over the batched engine: rollout, GAE, loss, and the learner on the run loop (``srmt.loop``)."""

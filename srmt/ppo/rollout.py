@@ -7,6 +7,7 @@ from typing import NamedTuple
 import torch
 
 from ..envs.grid import GridEnv
+from ..episodes import EpisodeTracker
 from ..eval.sampling import gumbel_noise
 from ..models.policy import NUM_ACTIONS, ActorCritic
 
@@ -24,35 +25,6 @@ class Rollout(NamedTuple):
     next_value: torch.Tensor  # (B, N)
 
 
-class EpisodeStats:
-    """Running sums of finished episodes' metrics (``keys``, and the mean per-agent return), read and
-    cleared by the logger."""
-
-    def __init__(self, device: torch.device | str = "cpu", keys: tuple[str, ...] = ("CSR", "ISR", "ep_length")):
-        self.device, self.keys = device, (*keys, "reward")
-        self.clear()
-
-    def clear(self) -> None:
-        self.count = 0
-        self.sums: dict[str, float] = {}
-
-    def add(self, episode: dict[str, torch.Tensor], returns: torch.Tensor) -> None:
-        self.count += len(episode["env_ids"])
-        for key in self.keys[:-1]:
-            self.sums[key] = self.sums.get(key, 0.0) + float(episode[key].sum())
-        self.sums["reward"] = self.sums.get("reward", 0.0) + float(returns.sum())
-
-    def means(self) -> dict[str, float]:
-        return {k: v / self.count for k, v in self.sums.items()} if self.count else {}
-
-    def global_means(self, all_sum) -> tuple[dict[str, float], int]:
-        """Means and count over the episodes of every process (``all_sum`` sums over processes)."""
-        values = [float(self.count)] + [self.sums.get(k, 0.0) for k in self.keys]
-        totals = all_sum(torch.tensor(values, dtype=torch.float64, device=self.device)).cpu()
-        count = int(totals[0])
-        return ({k: float(v) / count for k, v in zip(self.keys, totals[1:])} if count else {}), count
-
-
 class RolloutWorker:
     """Steps the environments with the policy. Actions are sampled from a counter-based stream per
     environment (its global index, the run's seed and the step count), not from one shared generator,
@@ -66,11 +38,8 @@ class RolloutWorker:
         self.step = step
         self.obs, info = env.reset(seed=seed)
         self.state = policy.initial_state(env.B, env.N, env.device)
-        self.reset = env.exists.clone()
-        self.active = info["active"].clone()
-        self.returns = torch.zeros(env.B, device=env.device)
-        lifelong = env.on_target == "restart"
-        self.stats = EpisodeStats(env.device, ("avg_throughput",) if lifelong else ("CSR", "ISR", "ep_length"))
+        self.episodes = EpisodeTracker(env, info)
+        self.stats = self.episodes.stats
 
     @torch.inference_mode()
     def collect(self, T: int) -> Rollout:
@@ -79,26 +48,20 @@ class RolloutWorker:
         obs, actions, log_prob, value, reward, ends, resets, actives = ([] for _ in range(8))
         steps = torch.arange(self.step, self.step + T, device=env.device)
         noises = gumbel_noise(self.stream, steps, env.N, NUM_ACTIONS)  # (T, B, N, A), each step's as before
+        episodes = self.episodes
         for noise in noises:
-            out = policy.act(self.obs, self.state, self.reset, self.active, gumbel=noise)
+            was_active, reset = episodes.active, episodes.reset
+            out = policy.act(self.obs, self.state, reset, was_active, gumbel=noise)
             self.step += 1
             next_obs, r, terminated, truncated, info = env.step(out.action)
-            done = info["done"]
-            was_active = self.active
             if "final_obs" in info and bool(truncated.any()):
                 r = r + self._truncation_bootstrap(info, out.state, was_active & ~terminated, truncated)
-            self.returns += (r * was_active).sum(1) / env.exists.sum(1)
-            if "episode" in info:
-                ids = info["episode"]["env_ids"]
-                self.stats.add(info["episode"], self.returns[ids])
-                self.returns[ids] = 0.0
+            episodes.after_step(r, info)  # (the logged return includes the bootstrap)
             obs.append(self.obs), actions.append(out.action), log_prob.append(out.log_prob)
-            value.append(out.value), reward.append(r), resets.append(self.reset), actives.append(was_active)
-            ends.append((terminated & was_active) | done[:, None])
+            value.append(out.value), reward.append(r), resets.append(reset), actives.append(was_active)
+            ends.append((terminated & was_active) | info["done"][:, None])
             self.obs, self.state = next_obs, out.state
-            self.reset = done[:, None] & env.exists
-            self.active = info["active"].clone()
-        _, next_value, _ = policy(self.obs, self.state, self.reset, self.active)
+        _, next_value, _ = policy(self.obs, self.state, episodes.reset, episodes.active)
         stack = torch.stack
         return Rollout(stack(obs), stack(actions), stack(log_prob), stack(value), stack(reward), stack(ends),
                        stack(resets), stack(actives), state0, next_value)  # fmt: skip

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from ..envs.grid import GridEnv
-from ..ppo.rollout import EpisodeStats
+from ..episodes import EpisodeTracker
 from .agent import QAgent
 from .config import QplexConfig
 
@@ -117,12 +117,11 @@ class EpisodeCollector:
             "obstacles": torch.zeros(B, replay.obstacles.shape[1], dtype=torch.bool, device=env.device),
         }
         self.t = torch.zeros(B, dtype=torch.long, device=env.device)
-        self.obs, self.active = obs, info["active"].clone()
+        self.obs = obs
         self.state = agent.initial_state(B, N, env.device)
-        self.reset = env.exists.clone()
+        self.episodes = EpisodeTracker(env, info)
+        self.stats = self.episodes.stats
         self._start(torch.ones(B, dtype=torch.bool, device=env.device))
-        self.returns = torch.zeros(B, device=env.device)
-        self.stats = EpisodeStats(env.device)
 
     def _rowcol(self, flat: torch.Tensor) -> torch.Tensor:
         r, c = self.env.rowcol(flat)
@@ -136,7 +135,7 @@ class EpisodeCollector:
         self.cur["obstacles"][ids] = grid.flatten(1) > 0
         self.cur["goal"][ids] = self._rowcol(env.goal[ids])
         self.t[ids] = 0
-        self._write_step(ids, self.obs[ids], self._rowcol(env.pos[ids]), self.active[ids])
+        self._write_step(ids, self.obs[ids], self._rowcol(env.pos[ids]), self.episodes.active[ids])
 
     def _write_step(self, ids: torch.Tensor, obs: torch.Tensor, pos: torch.Tensor, alive: torch.Tensor) -> None:
         t = self.t[ids]
@@ -147,22 +146,20 @@ class EpisodeCollector:
     @torch.inference_mode()
     def collect(self, steps: int) -> int:
         """``steps`` steps of every environment; returns the number of episodes that finished."""
-        env, agent, B = self.env, self.agent, self.env.B
+        env, agent, B, episodes = self.env, self.agent, self.env.B, self.episodes
         every = torch.arange(B, device=env.device)
         finished = 0
         for _ in range(steps):
-            q, h = agent.step(self.obs, self.state, self.reset)
+            q, h = agent.step(self.obs, self.state, episodes.reset)
             epsilon = self.cfg.epsilon(self.env_steps)
             explore = torch.rand(q.shape[:2], generator=self.generator, device=env.device) < epsilon
             random = torch.randint(0, q.shape[-1], q.shape[:2], generator=self.generator, device=env.device)
             action = torch.where(explore, random, q.argmax(-1))  # "stay" is as legal as any move
-            was_active = self.active
+            was_active = episodes.active
             next_obs, r, terminated, truncated, info = env.step(action)
             self.env_steps += B
-            team = (r * was_active).sum(1)
             self.cur["actions"][every, self.t] = action.to(torch.int8)
-            self.cur["reward"][every, self.t] = team
-            self.returns += team / env.exists.sum(1)
+            self.cur["reward"][every, self.t] = (r * was_active).sum(1)  # the team's reward
             self.t += 1
             done = info["done"]
             pos = self._rowcol(info.get("final_pos", env.pos))
@@ -177,12 +174,9 @@ class EpisodeCollector:
                     episode.update({k: cur[k][b, :L] for k in ("actions", "reward")})
                     episode.update(goal=cur["goal"][b], obstacles=cur["obstacles"][b], terminal=all_arrived[b])
                     self.replay.add(episode)
-                self.stats.add(info["episode"], self.returns[ids])
-                self.returns[ids] = 0.0
-                finished += len(ids)
-            self.obs, self.active = next_obs, info["active"].clone()
+            finished += episodes.after_step(r, info)
+            self.obs = next_obs
             self.state = agent.next_state(h, action)
-            self.reset = done[:, None] & env.exists
             if bool(done.any()):
                 self._start(done)
         return finished

@@ -7,10 +7,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from srmt.sweep import RunSpec, regime_config
-from srmt.training import make_trainer
+from srmt.training import make_run
 
 reward, core, seed = sys.argv[1], sys.argv[2], int(sys.argv[3])
 out = Path(sys.argv[4] if len(sys.argv) > 4 else f"runs/ablation/paper-constlr-{reward}-{core}-s{seed}")
 cfg = replace(regime_config(RunSpec("paper", reward, core, seed), threads=1), lr_schedule="constant")
 resume = (out / "checkpoints").exists()
-make_trainer(cfg, out, resume=resume, progress=False, force=not resume).run()
+make_run(cfg, out, resume=resume, progress=False, force=not resume).run()

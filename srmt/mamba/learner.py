@@ -1,5 +1,5 @@
-"""The MAMBA learner on the PPO trainer's loop (run folder, logs, checkpoints, training-map
-evaluations, signals and early stopping are shared; see ``Trainer.run``).
+"""The MAMBA learner (the run loop, ``srmt.loop``, does the run folder, logs, checkpoints, training-map
+evaluations, signals and early stopping).
 
 One ``update``: every environment steps ``rollout`` times, sampling the posterior and the actor; the
 steps go to the replay. Then, once ``min_buffer`` environment steps are stored, one training round per
@@ -28,10 +28,12 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
+from .. import distributed
+from ..config import TrainConfig
 from ..envs.grid import GridEnv
+from ..episodes import EpisodeTracker
+from ..loop import Learner, NonFinite
 from ..models.policy import NUM_ACTIONS
-from ..ppo.rollout import EpisodeStats
-from ..ppo.trainer import Trainer, TrainingError
 from ..threads import adapt_threads
 from .agent import MambaAgent
 from .networks import balanced_kl, sample_categoricals
@@ -62,60 +64,49 @@ class MambaCollector:
         self.env, self.agent, self.replay = env, agent, replay
         self.generator = torch.Generator(device=env.device).manual_seed(sample_seed)
         self.obs, info = env.reset(seed=seed)
-        self.active = info["active"].clone()
         self.state = agent.initial_state(env.B, env.N, env.device)
-        self.reset = env.exists.clone()
-        self.first = torch.ones(env.B, dtype=torch.bool, device=env.device)
-        self.returns = torch.zeros(env.B, device=env.device)
-        self.stats = EpisodeStats(env.device)
+        self.episodes = EpisodeTracker(env, info)
+        self.stats = self.episodes.stats
 
     @torch.inference_mode()
     def collect(self, steps: int) -> int:
-        env, agent, finished = self.env, self.agent, 0
+        env, agent, episodes, finished = self.env, self.agent, self.episodes, 0
         for _ in range(steps):
-            feature, h, z = agent.observe(self.obs, self.state, self.reset, self.active, self.generator)
+            was_active, first = episodes.active, episodes.first
+            feature, h, z = agent.observe(self.obs, self.state, episodes.reset, was_active, self.generator)
             probs = torch.softmax(agent.actor(feature), -1)
             action = torch.multinomial(probs.reshape(-1, NUM_ACTIONS), 1, generator=self.generator).reshape(
                 env.B, env.N
             )
-            was_active = self.active
             next_obs, r, terminated, _, info = env.step(action)
             r = r * was_active
-            self.replay.add(self.obs.flatten(2), action, r, terminated & was_active, was_active, self.first)
-            self.returns += r.sum(1) / env.exists.sum(1)
-            done = info["done"]
-            if "episode" in info:
-                ids = info["episode"]["env_ids"]
-                self.stats.add(info["episode"], self.returns[ids])
-                self.returns[ids] = 0.0
-                finished += len(ids)
+            self.replay.add(self.obs.flatten(2), action, r, terminated & was_active, was_active, first)
+            finished += episodes.after_step(r, info)
             self.state = agent.pack(h, z, action, was_active)
-            self.obs, self.active = next_obs, info["active"].clone()
-            self.first = done.clone()
-            self.reset = done[:, None] & env.exists
+            self.obs = next_obs
         return finished
 
 
-class MambaTrainer(Trainer):
+class MAMBA(Learner):
     LOSS_KEYS = ("model_kl", "model_recon", "model_info", "model_reward", "model_discount", "actor_loss",
                  "critic_loss", "actor_entropy", "imagined_return", "rounds", "entropy_coef")  # fmt: skip
 
-    def _build_learner(self) -> None:
-        cfg, m, env = self.cfg, self.cfg.mamba, self.env
-        if self.ctx.world > 1:
-            raise ValueError("algo: mamba trains in one process; torchrun is for PPO")
+    def __init__(self, cfg: TrainConfig, env, device: torch.device, ctx: distributed.Context):
+        super().__init__(cfg, env, device, ctx)
+        m = cfg.mamba
         self.policy = MambaAgent(cfg.model, m).to(self.device)
         self.optimizer = torch.optim.Adam(self.policy.model.parameters(), lr=m.model_lr)  # the world model's
         self.actor_optimizer = torch.optim.Adam(self.policy.actor.parameters(), lr=m.actor_lr, weight_decay=1e-5)
         self.critic_optimizer = torch.optim.Adam(self.policy.critic.parameters(), lr=m.critic_lr)
         self.lr = m.model_lr
+        self.sampler = torch.Generator(device=device).manual_seed(cfg.seed)
         self.replay = SequenceReplay(m.capacity, env.B, env.N, self.policy.obs_dim, self.device)
         self.episodes, self.rounds, self.credited, self.entropy = 0, 0, 0, m.entropy
 
-    def _make_worker(self, env_seed: int) -> MambaCollector:
-        return MambaCollector(self.env, self.policy, self.replay, env_seed, self.cfg.seed * 7919 + self.update)
+    def start(self, env_seed: int, update: int) -> None:
+        self.worker = MambaCollector(self.env, self.policy, self.replay, env_seed, self.cfg.seed * 7919 + update)
 
-    def update_once(self) -> dict[str, float]:
+    def update(self, update: int, total_updates: int) -> dict[str, float]:
         cfg, m = self.cfg, self.cfg.mamba
         adapt_threads()
         # the authors' world model is in eval mode (no dropout) while it acts and imagines, in train mode
@@ -138,8 +129,6 @@ class MambaTrainer(Trainer):
             for _ in range(m.agent_epochs):
                 add(self._agent_step())
             self.rounds += 1
-        self.update += 1
-        self.agent_steps += self.steps_per_update
         if sums:  # an update without training logs the latest round's values
             self.last_losses = {k: v / counts[k] for k, v in sums.items()}
         losses = dict(getattr(self, "last_losses", {}))
@@ -216,7 +205,7 @@ class MambaTrainer(Trainer):
 
     def _step(self, optimizer, params, loss: torch.Tensor, what: str) -> None:
         if not torch.isfinite(loss):
-            raise TrainingError(self._nonfinite(what))
+            raise NonFinite(what)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(list(params), GRAD_CLIP)
@@ -299,10 +288,10 @@ class MambaTrainer(Trainer):
         return sums
 
     # ---------------------------------------------------------------------------------------------
-    # Checkpoints: the base payload (agent as "model", world-model optimiser, counters, RNG) and the rest
+    # Checkpoints: the base state (agent as "model", world-model optimiser, sampler) and the rest
 
-    def _payload(self) -> dict:
-        payload = super()._payload()
+    def state_dict(self) -> dict:
+        payload = super().state_dict()
         payload.update(
             actor_optimizer=self.actor_optimizer.state_dict(),
             critic_optimizer=self.critic_optimizer.state_dict(),
@@ -311,8 +300,8 @@ class MambaTrainer(Trainer):
         )
         return payload
 
-    def _restore(self, data: dict) -> None:
-        super()._restore(data)
+    def load_state_dict(self, data: dict) -> None:
+        super().load_state_dict(data)
         # (older checkpoints also hold a "target_critic": a copy of the critic, not needed)
         self.actor_optimizer.load_state_dict(data["actor_optimizer"])
         self.critic_optimizer.load_state_dict(data["critic_optimizer"])

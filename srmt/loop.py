@@ -1,6 +1,17 @@
-"""The PPO trainer: rollout -> GAE -> minibatches of whole environments -> loss -> log, checkpoint.
+"""The run loop every learner shares: the run folder, resume, signals, periodic evaluation on the
+training maps (keeping ``best.pt``), early stopping, logging and checkpoints.
 
-Read top to bottom, ``Trainer.run`` is the whole algorithm; everything else is bookkeeping.
+A learner (PPO, QPLEX, MAMBA, imitation) is what changes between algorithms. It holds its networks
+and optimisers, collects experience and updates on it; the loop calls it once per update and knows
+nothing of how it learns:
+
+    learner = Learner(cfg, env, device, ctx)     # networks, optimisers (before a checkpoint is restored)
+    learner.load_state_dict(data)                 # on resume: what its ``state_dict`` saved
+    learner.start(env_seed, update)               # the collector, from the restored state
+    losses = learner.update(update, total)        # collect and learn; values for the log
+    learner.policy, learner.lr, learner.stats     # what acts (evaluated, saved), the logged rate, episodes
+
+``srmt.training`` names the learner of each ``TrainConfig.algo``.
 """
 
 from __future__ import annotations
@@ -10,27 +21,36 @@ import json
 import math
 import sys
 import time
+from dataclasses import fields, replace
 from pathlib import Path
+from typing import ClassVar
 
 import torch
+from torch import nn
 
-from .. import distributed
-from ..checkpoint import list_checkpoints, load_newest_good, save_checkpoint
-from ..config import TrainConfig
-from ..eval.runner import evaluate
-from ..models.policy import ActorCritic
-from ..progress import duration
-from ..runfolder import Interrupted, prepare_run_folder, stop_signals
-from ..runlog import RunLog
-from ..tasks import check_observation, make_train_env, train_map_cases
-from ..threads import adapt_threads, set_threads, threads_per_job
-from .gae import gae
-from .loss import ppo_loss
-from .rollout import Rollout, RolloutWorker
+from . import distributed
+from .checkpoint import list_checkpoints, load_checkpoint, load_newest_good, save_checkpoint
+from .config import TrainConfig
+from .episodes import EpisodeStats
+from .eval.runner import evaluate
+from .progress import duration
+from .runfolder import Interrupted, prepare_run_folder, stop_signals
+from .runlog import RunLog
+from .tasks import check_observation, make_train_env, train_map_cases
+from .threads import set_threads, threads_per_job
 
 
 class TrainingError(RuntimeError):
     pass
+
+
+class NonFinite(Exception):
+    """Raised by a learner when ``what`` (a loss, a parameter) stops being finite; the loop turns it
+    into a ``TrainingError`` that names the update and the last good checkpoint."""
+
+    def __init__(self, what: str):
+        super().__init__(what)
+        self.what = what
 
 
 def resolve_device(name: str, local_rank: int = 0) -> torch.device:
@@ -55,12 +75,64 @@ def fused_adam(params, **options) -> torch.optim.Adam:
         return torch.optim.Adam(params, **options)
 
 
-class Trainer:
-    # the losses that get a column in log.csv (log.jsonl and TensorBoard keep every logged value)
-    LOSS_KEYS: tuple[str, ...] = ("policy", "value", "entropy", "approx_kl", "kl", "clip_frac", "grad_norm")
+class Learner:
+    """The algorithm-specific half of a training run. Subclasses set ``policy`` (the acting network,
+    saved as the checkpoint's ``model``), ``optimizer``, ``lr`` and ``sampler`` in ``__init__``, and
+    implement ``start`` and ``update``; ``state_dict``/``load_state_dict`` cover those four and are
+    extended with whatever else resuming needs."""
+
+    LOSS_KEYS: ClassVar[tuple[str, ...]] = ()  # the losses that get a column in log.csv
+    DISTRIBUTED: ClassVar[bool] = False  # whether it trains over several torchrun processes
+
+    policy: nn.Module
+    optimizer: torch.optim.Optimizer
+    lr: float
+    sampler: torch.Generator
+
+    def __init__(self, cfg: TrainConfig, env, device: torch.device, ctx: distributed.Context):
+        if ctx.world > 1 and not self.DISTRIBUTED:
+            raise ValueError(f"algo: {cfg.algo} trains in one process; torchrun is for PPO")
+        self.cfg, self.env, self.device, self.ctx = cfg, env, device, ctx
+
+    def start(self, env_seed: int, update: int) -> None:
+        """Starts collecting: fresh episodes from ``env_seed`` (the environments reset: the loop then
+        counts their agents), ``update`` updates already done."""
+        raise NotImplementedError
+
+    def update(self, update: int, total_updates: int) -> dict[str, float]:
+        """One update (the ``update``-th, counting from 0, of ``total_updates``): collect, learn; returns
+        what to log. Raises ``NonFinite`` when a loss or a parameter is no longer finite."""
+        raise NotImplementedError
+
+    @property
+    def stats(self) -> EpisodeStats:
+        """The finished training episodes since the last log line."""
+        return self.worker.stats
+
+    def state_dict(self) -> dict:
+        return {"model": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(), "lr": self.lr,
+                "rng_sampler": self.sampler.get_state()}  # fmt: skip
+
+    def load_state_dict(self, data: dict) -> None:
+        self.policy.load_state_dict(data["model"])
+        self.optimizer.load_state_dict(data["optimizer"])
+        self.lr = float(data["lr"])
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr
+        self.sampler.set_state(data["rng_sampler"])
+
+
+class TrainingRun:
+    """One training run of ``learner_class`` in the folder ``out``: ``run()`` trains to the budget."""
 
     def __init__(
-        self, cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True, force: bool = False
+        self,
+        cfg: TrainConfig,
+        learner_class: type[Learner],
+        out: str | Path,
+        resume: bool = False,
+        progress: bool = True,
+        force: bool = False,
     ):
         cfg.validate()
         self.ctx = ctx = distributed.from_environment()
@@ -89,43 +161,47 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.env = make_train_env(cfg, self.device, ctx.rank, ctx.world)
         self.all_sum = functools.partial(distributed.all_sum, ctx=ctx)
-        self.lr = cfg.lr
-        self._build_learner()
+        self.learner = learner_class(cfg, self.env, self.device, ctx)
+        if cfg.init_from and data is None:
+            self.cfg = cfg = self._init_from(cfg)
         self.best: tuple[float, float] = (-1.0, -1.0)
         self.solved_streak = 0  # training-map evaluations in a row with CSR 1.0 (for stop_when_solved)
         self._told_duration = False
         self.update = 0
         self.agent_steps = 0
-        self.sampler = torch.Generator(device=self.device).manual_seed(cfg.seed)
         if data is not None:
             self._restore(data)
         # A resumed run starts fresh episodes, from a seed of its own so they differ from the first.
-        self.worker = self._make_worker(cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update)
+        self.learner.start(cfg.seed if self.update == 0 else cfg.seed * 1_000_003 + self.update, self.update)
         agents = self.all_sum(self.env.exists.sum().float())
         self.steps_per_update = cfg.rollout * int(agents)  # over all processes
         self.total_updates = max(1, math.ceil(cfg.total_steps / self.steps_per_update))
-        self.log = RunLog(self.out, loss_keys=self.LOSS_KEYS)
+        self.log = RunLog(self.out, loss_keys=learner_class.LOSS_KEYS)
         if ctx.main:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "config.json").write_text(cfg.to_json())
             if data is not None:
                 self.log.truncate(self.update)  # drop what was logged after the checkpoint
 
-    # ---------------------------------------------------------------------------------------------
-    # What another algorithm on the same loop replaces (see srmt/qplex/trainer.py)
+    def _init_from(self, cfg: TrainConfig) -> TrainConfig:
+        """Loads ``init_from``'s policy weights into the learner's policy; returns ``cfg`` with the
+        starting weights' algorithm recorded (``init_algo``)."""
+        source = load_checkpoint(cfg.init_from, self.device)
+        trained = TrainConfig.from_dict(json.loads(source["config"]))
+        if trained.model != cfg.model:
+            diff = [f.name for f in fields(cfg.model) if getattr(trained.model, f.name) != getattr(cfg.model, f.name)]
+            raise ValueError(f"init_from: {source['path']} holds another model ({', '.join(diff)} differ)")
+        try:
+            self.learner.policy.load_state_dict(source["model"])
+        except RuntimeError:
+            raise ValueError(f"init_from: the {trained.algo} policy of {source['path']} does not fit a {cfg.algo} "
+                             "learner's network") from None  # fmt: skip
+        before = f"{trained.init_algo}+{trained.algo}" if trained.init_algo else trained.algo
+        return replace(cfg, init_algo=before)
 
-    def _build_learner(self) -> None:
-        """The networks and optimiser (before a checkpoint is restored into them)."""
-        self.policy = ActorCritic(self.cfg.model).to(self.device)
-        self.optimizer = fused_adam(self.policy.parameters(), lr=self.cfg.lr, eps=1e-5)
-
-    def _make_worker(self, env_seed: int) -> RolloutWorker:
-        """What steps the environments (after a checkpoint was restored); it keeps episode statistics in
-        ``.stats`` for the log."""
-        cfg = self.cfg
-        return RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, self.update * cfg.rollout)
-
-    # ---------------------------------------------------------------------------------------------
+    @property
+    def policy(self) -> nn.Module:
+        return self.learner.policy
 
     def run(self) -> dict[str, float]:
         """Trains to ``total_steps`` (or the early-stopping rule). SIGINT and SIGTERM end the current
@@ -168,88 +244,17 @@ class Trainer:
         return last_log
 
     def update_once(self) -> dict[str, float]:
-        """One PPO update: collect a rollout, advantages, the optimiser steps, the learning rate."""
-        cfg = self.cfg
-        adapt_threads()
-        rollout = self.worker.collect(cfg.rollout)
-        adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
-        losses = self._optimise(rollout, adv, ret)
-        losses["kl"] = self._kl_after_update(rollout)
+        """The learner's next update, counted."""
+        try:
+            losses = self.learner.update(self.update, self.total_updates)
+        except NonFinite as err:
+            found = list_checkpoints(self.ckpt_dir)
+            keep = f"the last good checkpoint is {found[-1]}" if found else "no checkpoint was written yet"
+            raise TrainingError(f"{err.what} became non-finite at update {self.update + 1}; training stopped, "
+                                f"{keep}") from None  # fmt: skip
         self.update += 1
         self.agent_steps += self.steps_per_update
-        if cfg.lr_schedule == "kl_adaptive":
-            self._adapt_lr(losses["kl"])
-        elif cfg.lr_schedule == "linear":
-            self._set_lr(cfg.lr * (1.0 - self.update / self.total_updates))
         return losses
-
-    def _optimise(self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor) -> dict[str, float]:
-        cfg = self.cfg
-        B, first = self.env.B, self.env.env_offset
-        mask = r.active.float()
-        params = list(self.policy.parameters())
-        sums: dict[str, float] = {}
-        n = 0
-        for _ in range(cfg.epochs):
-            # Minibatches over the global environment indices (the same on every process); each
-            # process takes its own environments of each.
-            order = torch.randperm(cfg.num_envs, generator=self.sampler, device=self.device)
-            for chunk in order.chunk(cfg.minibatches):
-                ids = chunk[(chunk >= first) & (chunk < first + B)] - first
-                # Whole environments: every agent and every step, the core unrolled from the stored state.
-                logp, ent, value = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids],
-                                                        r.reset[:, ids], r.active[:, ids])  # fmt: skip
-                parts = ppo_loss(
-                    logp, ent, value, r.log_prob[:, ids], r.value[:, ids], adv[:, ids], ret[:, ids], mask[:, ids],
-                    clip=cfg.clip, value_clip=cfg.value_clip, value_coef=cfg.value_coef,
-                    entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages,
-                    all_sum=self.all_sum,
-                )  # fmt: skip
-                parts = type(parts)(*[self.all_sum(v) if k else v for k, v in enumerate(parts)])  # whole-batch values
-                if not torch.isfinite(parts.total):
-                    raise TrainingError(self._nonfinite("the loss"))
-                self.optimizer.zero_grad(set_to_none=True)
-                parts.total.backward()
-                distributed.all_sum_grads(params, self.ctx)
-                grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
-                self.optimizer.step()
-                # one op over all parameters: a check per tensor was 2.5% of an update on the Bottleneck
-                if not torch.isfinite(torch.cat([p.detach().reshape(-1) for p in params])).all():
-                    raise TrainingError(self._nonfinite("a parameter"))
-                for key, v in parts._asdict().items():
-                    sums[key] = sums.get(key, 0.0) + float(v.detach())
-                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
-                n += 1
-        return {k: v / n for k, v in sums.items()}
-
-    @torch.no_grad()
-    def _kl_after_update(self, r: Rollout, max_agents: int = 128) -> float:
-        """KL(rollout policy || updated policy) on the first whole environments (by global index) that
-        hold up to ``max_agents`` agent slots: 64 environments of the Bottleneck, 2 of a 64-agent
-        lifelong batch, so the estimate rests on the same number of agent-steps everywhere and costs
-        one extra forward pass of a few environments, not of the whole rollout. Measured after the
-        optimiser steps: during a single epoch's first minibatch the two policies are the same."""
-        max_envs = max(1, max_agents // self.env.N)
-        first = self.env.env_offset
-        ids = torch.arange(max(0, min(max_envs - first, self.env.B)), device=self.device)  # global index < max_envs
-        logp, _, _ = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids], r.reset[:, ids],
-                                          r.active[:, ids])  # fmt: skip
-        log_ratio = logp - r.log_prob[:, ids]
-        mask = r.active[:, ids].float()
-        kl = self.all_sum((((log_ratio.exp() - 1) - log_ratio) * mask).sum())
-        return float(kl / self.all_sum(mask.sum()).clamp(min=1.0))
-
-    def _adapt_lr(self, kl: float) -> None:
-        cfg = self.cfg
-        if kl > 2.0 * cfg.target_kl:
-            self._set_lr(max(cfg.lr_min, self.lr / 1.5))
-        elif kl < 0.5 * cfg.target_kl:
-            self._set_lr(min(cfg.lr_max, self.lr * 1.5))
-
-    def _set_lr(self, lr: float) -> None:
-        self.lr = lr
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
 
     def _evaluate(self) -> dict[str, float]:
         """Sampled episodes on the training maps; keeps the best policy so far as ``best.pt``."""
@@ -270,18 +275,14 @@ class Trainer:
             save_checkpoint(self.out, 0, self._payload(), keep=0, name="best.pt")
         return logged
 
-    def _nonfinite(self, what: str) -> str:
-        found = list_checkpoints(self.ckpt_dir)
-        keep = f"the last good checkpoint is {found[-1]}" if found else "no checkpoint was written yet"
-        return f"{what} became non-finite at update {self.update + 1}; training stopped, {keep}"
-
     # ---------------------------------------------------------------------------------------------
     # Logging
 
     def _log(self, losses: dict[str, float], sps: float) -> dict[str, float]:
-        episodes, n_episodes = self.worker.stats.global_means(self.all_sum)
-        self.worker.stats.clear()
-        record = {"update": self.update, "agent_steps": self.agent_steps, "charts/sps": sps, "charts/lr": self.lr}
+        stats, lr = self.learner.stats, self.learner.lr
+        episodes, n_episodes = stats.global_means(self.all_sum)
+        stats.clear()
+        record = {"update": self.update, "agent_steps": self.agent_steps, "charts/sps": sps, "charts/lr": lr}
         record.update({f"charts/{k}": v for k, v in episodes.items()})
         record["charts/episodes"] = n_episodes
         record.update({f"charts/{k}": v for k, v in losses.items() if k.startswith("eval_")})
@@ -292,13 +293,11 @@ class Trainer:
             done = self.update / self.total_updates
             bar = "#" * int(24 * done) + "-" * (24 - int(24 * done))
             # Before the first episode ends there is nothing to average: a dash, not nan.
-            shown = [k for k in self.worker.stats.keys if k != "ep_length"]
+            shown = [k for k in stats.keys if k != "ep_length"]
             ep = "  ".join(f"{k} {episodes[k]:{'+.3f' if k == 'reward' else '.3f'}}" if k in episodes else f"{k} \u2014"
                            for k in shown)  # fmt: skip
             left = (self.total_updates - self.update) * self.steps_per_update / max(sps, 1e-9)
-            line = (
-                f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  {ep}  lr {self.lr:.1e}  {duration(left)} left"
-            )
+            line = f"[{bar}] {self.agent_steps:>11,} steps {sps:>8,.0f}/s  {ep}  lr {lr:.1e}  {duration(left)} left"
             end = "\r" if sys.stderr.isatty() else "\n"
             if not self._told_duration and self.update < self.total_updates:  # once, at the first log line
                 self._told_duration = True
@@ -313,7 +312,7 @@ class Trainer:
         distributed.shutdown(self.ctx)
 
     # ---------------------------------------------------------------------------------------------
-    # Checkpoints
+    # Checkpoints: the loop's counters and RNG, and whatever the learner needs to resume
 
     def save(self) -> Path | None:
         """Rank 0 writes the checkpoint; every process first checks that the weights agree."""
@@ -325,24 +324,17 @@ class Trainer:
     def _payload(self) -> dict:
         return {
             "config": self.cfg.to_json(),
-            "model": self.policy.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            **self.learner.state_dict(),
             "update": self.update,
             "agent_steps": self.agent_steps,
-            "lr": self.lr,
             "rng_torch": torch.get_rng_state(),
-            "rng_sampler": self.sampler.get_state(),
             "best_score": list(self.best),
             "solved_streak": self.solved_streak,
         }
 
     def _restore(self, data: dict) -> None:
-        self.policy.load_state_dict(data["model"])
-        self.optimizer.load_state_dict(data["optimizer"])
-        self.update, self.agent_steps, self.lr = int(data["update"]), int(data["agent_steps"]), float(data["lr"])
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.lr
+        self.learner.load_state_dict(data)
+        self.update, self.agent_steps = int(data["update"]), int(data["agent_steps"])
         torch.set_rng_state(data["rng_torch"])
-        self.sampler.set_state(data["rng_sampler"])
         self.best = tuple(data.get("best_score", (-1.0, -1.0)))
         self.solved_streak = int(data.get("solved_streak", 0))

@@ -1,5 +1,5 @@
-"""The QPLEX learner on the PPO trainer's loop (run folder, logs, checkpoints, training-map
-evaluations, signals and early stopping are shared; see ``Trainer.run``).
+"""The QPLEX learner (the run loop, ``srmt.loop``, does the run folder, logs, checkpoints, training-map
+evaluations, signals and early stopping).
 
 One ``update`` here: every environment steps ``rollout`` times with epsilon-greedy actions, the episodes
 that finished go to the replay, then one gradient step per ``episodes_per_update`` finished episodes
@@ -22,20 +22,21 @@ import copy
 
 import torch
 
-from ..ppo.trainer import Trainer, TrainingError
+from .. import distributed
+from ..config import TrainConfig
+from ..loop import Learner, NonFinite
 from ..threads import adapt_threads
 from .agent import QAgent
 from .mixer import DuplexMixer
 from .replay import EpisodeCollector, EpisodeReplay, global_state, state_dim
 
 
-class QplexTrainer(Trainer):
+class QPLEX(Learner):
     LOSS_KEYS = ("td_loss", "grad_norm", "q_taken", "target", "target_dueling", "epsilon", "gradient_steps")
 
-    def _build_learner(self) -> None:
-        cfg, q, env = self.cfg, self.cfg.qplex, self.env
-        if self.ctx.world > 1:
-            raise ValueError("algo: qplex trains in one process; torchrun is for PPO")
+    def __init__(self, cfg: TrainConfig, env, device: torch.device, ctx: distributed.Context):
+        super().__init__(cfg, env, device, ctx)
+        q = cfg.qplex
         self.policy = QAgent(cfg.model, q.rnn_hidden).to(self.device)
         self.map_shape = env.map_shape
         cells = self.map_shape[0] * self.map_shape[1]
@@ -46,6 +47,8 @@ class QplexTrainer(Trainer):
             p.requires_grad_(False)
         self.params = [*self.policy.parameters(), *self.mixer.parameters()]
         self.optimizer = torch.optim.RMSprop(self.params, lr=cfg.lr, alpha=0.99, eps=1e-5)
+        self.lr = cfg.lr
+        self.sampler = torch.Generator(device=device).manual_seed(cfg.seed)
         window = 2 * cfg.model.obs_radius + 1
         max_steps = cfg.episode_steps  # every training task cuts its episodes there
         self.replay = EpisodeReplay(q.buffer_episodes, max_steps, env.N, (cfg.model.obs_channels, window, window),
@@ -56,10 +59,10 @@ class QplexTrainer(Trainer):
         self.last_target_update = 0  # episodes collected at the last copy into the target networks
         self.env_steps = 0
 
-    def _make_worker(self, env_seed: int) -> EpisodeCollector:
-        return EpisodeCollector(self.env, self.policy, self.replay, self.cfg.qplex, env_seed, self.env_steps)
+    def start(self, env_seed: int, update: int) -> None:
+        self.worker = EpisodeCollector(self.env, self.policy, self.replay, self.cfg.qplex, env_seed, self.env_steps)
 
-    def update_once(self) -> dict[str, float]:
+    def update(self, update: int, total_updates: int) -> dict[str, float]:
         cfg, q = self.cfg, self.cfg.qplex
         adapt_threads()
         self.episodes += self.worker.collect(cfg.rollout)
@@ -73,8 +76,6 @@ class QplexTrainer(Trainer):
                 sums[key] = sums.get(key, 0.0) + value
             if self.episodes - self.last_target_update >= q.target_update_episodes:
                 self.update_targets()
-        self.update += 1
-        self.agent_steps += self.steps_per_update
         if steps:  # an update without a gradient step logs the latest one's values
             self.last_losses = {k: v / steps for k, v in sums.items()}
         losses = dict(getattr(self, "last_losses", {}))
@@ -122,7 +123,7 @@ class QplexTrainer(Trainer):
     def _gradient_step(self) -> dict[str, float]:
         loss, logged = self.td_loss(self.replay.sample(self.cfg.qplex.batch_episodes, self.sampler))
         if not torch.isfinite(loss):
-            raise TrainingError(self._nonfinite("the TD loss"))
+            raise NonFinite("the TD loss")
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.cfg.max_grad_norm)
@@ -131,10 +132,10 @@ class QplexTrainer(Trainer):
         return {"td_loss": float(loss.detach()), "grad_norm": float(grad_norm), **logged}
 
     # ---------------------------------------------------------------------------------------------
-    # Checkpoints: the base payload (agent network as "model", optimiser, counters, RNG) and the rest
+    # Checkpoints: the base state (agent network as "model", optimiser, sampler) and the rest
 
-    def _payload(self) -> dict:
-        payload = super()._payload()
+    def state_dict(self) -> dict:
+        payload = super().state_dict()
         payload.update(
             target_model=self.target_policy.state_dict(),
             mixer=self.mixer.state_dict(),
@@ -145,8 +146,8 @@ class QplexTrainer(Trainer):
         )
         return payload
 
-    def _restore(self, data: dict) -> None:
-        super()._restore(data)
+    def load_state_dict(self, data: dict) -> None:
+        super().load_state_dict(data)
         self.target_policy.load_state_dict(data["target_model"])
         self.mixer.load_state_dict(data["mixer"])
         self.target_mixer.load_state_dict(data["target_mixer"])

@@ -1,0 +1,117 @@
+"""PPO: rollout -> GAE -> epochs of minibatches of whole environments -> clipped loss; the learning
+rate by a schedule or adapted to the measured KL. ``PPO.update`` is the whole algorithm; the run loop
+(``srmt.loop``) does the rest."""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+
+from .. import distributed
+from ..config import TrainConfig
+from ..loop import Learner, NonFinite, fused_adam
+from ..models.policy import ActorCritic
+from ..threads import adapt_threads
+from .gae import gae
+from .loss import ppo_loss
+from .rollout import Rollout, RolloutWorker
+
+
+class PPO(Learner):
+    LOSS_KEYS = ("policy", "value", "entropy", "approx_kl", "kl", "clip_frac", "grad_norm")
+    DISTRIBUTED = True
+
+    def __init__(self, cfg: TrainConfig, env, device: torch.device, ctx: distributed.Context):
+        super().__init__(cfg, env, device, ctx)
+        self.all_sum = functools.partial(distributed.all_sum, ctx=ctx)
+        self.policy = ActorCritic(cfg.model).to(device)
+        self.optimizer = fused_adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
+        self.lr = cfg.lr
+        self.sampler = torch.Generator(device=device).manual_seed(cfg.seed)
+
+    def start(self, env_seed: int, update: int) -> None:
+        cfg = self.cfg
+        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, update * cfg.rollout)
+
+    def update(self, update: int, total_updates: int) -> dict[str, float]:
+        """Collect a rollout, advantages, the optimiser steps, the learning rate."""
+        cfg = self.cfg
+        adapt_threads()
+        rollout = self.worker.collect(cfg.rollout)
+        adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
+        losses = self._optimise(rollout, adv, ret)
+        losses["kl"] = self._kl_after_update(rollout)
+        if cfg.lr_schedule == "kl_adaptive":
+            self._adapt_lr(losses["kl"])
+        elif cfg.lr_schedule == "linear":
+            self._set_lr(cfg.lr * (1.0 - (update + 1) / total_updates))
+        return losses
+
+    def _optimise(self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor) -> dict[str, float]:
+        cfg = self.cfg
+        B, first = self.env.B, self.env.env_offset
+        mask = r.active.float()
+        params = list(self.policy.parameters())
+        sums: dict[str, float] = {}
+        n = 0
+        for _ in range(cfg.epochs):
+            # Minibatches over the global environment indices (the same on every process); each
+            # process takes its own environments of each.
+            order = torch.randperm(cfg.num_envs, generator=self.sampler, device=self.device)
+            for chunk in order.chunk(cfg.minibatches):
+                ids = chunk[(chunk >= first) & (chunk < first + B)] - first
+                # Whole environments: every agent and every step, the core unrolled from the stored state.
+                logp, ent, value = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids],
+                                                        r.reset[:, ids], r.active[:, ids])  # fmt: skip
+                parts = ppo_loss(
+                    logp, ent, value, r.log_prob[:, ids], r.value[:, ids], adv[:, ids], ret[:, ids], mask[:, ids],
+                    clip=cfg.clip, value_clip=cfg.value_clip, value_coef=cfg.value_coef,
+                    entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages,
+                    all_sum=self.all_sum,
+                )  # fmt: skip
+                parts = type(parts)(*[self.all_sum(v) if k else v for k, v in enumerate(parts)])  # whole-batch values
+                if not torch.isfinite(parts.total):
+                    raise NonFinite("the loss")
+                self.optimizer.zero_grad(set_to_none=True)
+                parts.total.backward()
+                distributed.all_sum_grads(params, self.ctx)
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                # one op over all parameters: a check per tensor was 2.5% of an update on the Bottleneck
+                if not torch.isfinite(torch.cat([p.detach().reshape(-1) for p in params])).all():
+                    raise NonFinite("a parameter")
+                for key, v in parts._asdict().items():
+                    sums[key] = sums.get(key, 0.0) + float(v.detach())
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+                n += 1
+        return {k: v / n for k, v in sums.items()}
+
+    @torch.no_grad()
+    def _kl_after_update(self, r: Rollout, max_agents: int = 128) -> float:
+        """KL(rollout policy || updated policy) on the first whole environments (by global index) that
+        hold up to ``max_agents`` agent slots: 64 environments of the Bottleneck, 2 of a 64-agent
+        lifelong batch, so the estimate rests on the same number of agent-steps everywhere and costs
+        one extra forward pass of a few environments, not of the whole rollout. Measured after the
+        optimiser steps: during a single epoch's first minibatch the two policies are the same."""
+        max_envs = max(1, max_agents // self.env.N)
+        first = self.env.env_offset
+        ids = torch.arange(max(0, min(max_envs - first, self.env.B)), device=self.device)  # global index < max_envs
+        logp, _, _ = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids], r.reset[:, ids],
+                                          r.active[:, ids])  # fmt: skip
+        log_ratio = logp - r.log_prob[:, ids]
+        mask = r.active[:, ids].float()
+        kl = self.all_sum((((log_ratio.exp() - 1) - log_ratio) * mask).sum())
+        return float(kl / self.all_sum(mask.sum()).clamp(min=1.0))
+
+    def _adapt_lr(self, kl: float) -> None:
+        cfg = self.cfg
+        if kl > 2.0 * cfg.target_kl:
+            self._set_lr(max(cfg.lr_min, self.lr / 1.5))
+        elif kl < 0.5 * cfg.target_kl:
+            self._set_lr(min(cfg.lr_max, self.lr * 1.5))
+
+    def _set_lr(self, lr: float) -> None:
+        self.lr = lr
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
