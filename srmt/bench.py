@@ -245,6 +245,8 @@ def run_train_bench(
         base = preset(preset_name)
         # the trainer sets its own thread count: it must get the bench's
         cfg = replace(base, device=device, eval_every=0, threads=threads, model=replace(base.model, core=core))
+        if cfg.algo == "imitation":  # an update is a whole round: a quarter-round keeps the bench to minutes,
+            cfg = replace(cfg, rollout=min(cfg.rollout, 32))  # and labelling and training scale with its steps
         with tempfile.TemporaryDirectory() as tmp:
             trainer = make_run(cfg, tmp, progress=False)
             for _ in range(2):

@@ -70,6 +70,19 @@ def save_policy(checkpoint: dict[str, Any], path: Path) -> Path:
     return path
 
 
+def save_travelling(checkpoint: dict[str, Any], path: Path) -> Path:
+    """Writes ``checkpoint`` to ``path`` atomically without the entries it names ``local_keys`` (state
+    too large to travel, which resuming rebuilds)."""
+    import torch
+
+    local = set(checkpoint.get("local_keys", ())) | {"local_keys", "path"}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({k: v for k, v in checkpoint.items() if k not in local}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
 def remove_stale_temporaries(*directories: Path) -> None:
     """Half-written ``*.tmp`` files of a write that a kill interrupted."""
     for d in directories:

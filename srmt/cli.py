@@ -184,13 +184,13 @@ def _eval(args: argparse.Namespace) -> int:
 
     from . import distributed
     from .checkpoint import load_checkpoint
+    from .eval.play import record_fields, run_suite
     from .eval.results import case_records, write_results
-    from .eval.runner import evaluate, evaluate_in_pogema
     from .eval.suites import narrow_cases, parse_indices, parse_lengths, suite_cases
     from .loop import resolve_device
     from .progress import progress_bar
     from .tasks import check_observation, check_policy_fits, suite_name
-    from .training import algo_label, method_name, policy_from_checkpoint
+    from .training import policy_from_checkpoint
 
     if args.lengths and args.suite:
         raise ValueError("lengths: give --lengths (custom corridors) or --suite NAME, not both")
@@ -226,38 +226,30 @@ def _eval(args: argparse.Namespace) -> int:
                     raise ValueError(f"observation: checkpoint {data['path']} cannot see it: {err}") from None
         check_policy_fits(cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}",
                           observation)  # fmt: skip
-        meta = dict(reward=cfg.reward, train_seed=cfg.seed, checkpoint=data["path"], core=method_name(cfg).lower(),
-                    observation=observation, algo=algo_label(cfg))  # fmt: skip
-        jobs.append((what, args.algorithm or method_name(cfg), policy, meta))
-    names = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}
-    jobs += [(what, names.get(what, what), None, {}) for what in args.scripted or []]
+        jobs.append((what, dict(policy=policy, cfg=cfg, checkpoint=data["path"], observation=observation,
+                                algorithm=args.algorithm)))  # fmt: skip
+    jobs += [(what, dict(scripted=what)) for what in args.scripted or []]
     records: list[dict] = []
-    fields = dict(suite=suite, greedy=args.greedy, backend=args.backend)
+    common = dict(suite=suite, greedy=args.greedy, backend=args.backend)
 
     # The finished episodes of the job that runs (index -> metrics), kept with the finished jobs' records
     # if the evaluation is interrupted.
     done: dict[int, dict] = {}
-    name, meta = "", {}
+    job: dict = {}
     try:
-        for what, name, policy, meta in jobs:
+        for what, job in jobs:
+            described = {k: v for k, v in job.items() if k != "policy"}
+            name, _ = record_fields(**common, **described)
             start = time.perf_counter()
             done = {}
-            keep = None if ctx.active else done.__setitem__
             total = len(cases[ctx.rank :: ctx.world])
             with progress_bar(total, f"{name} {Path(what).name}", disable=not ctx.main) as bar:
-                if policy is None:
-                    run = functools.partial(evaluate, scripted=what, torch_seed=args.torch_seed, device=device,
-                                            progress=bar, finished=keep)  # fmt: skip
-                elif args.backend == "pogema":
-                    run = functools.partial(evaluate_in_pogema, policy=policy, greedy=args.greedy,
-                                            torch_seed=args.torch_seed, observation=meta["observation"], progress=bar,
-                                            finished=keep)  # fmt: skip
-                else:
-                    run = functools.partial(evaluate, policy=policy, greedy=args.greedy, torch_seed=args.torch_seed,
-                                            device=device, observation=meta["observation"], progress=bar,
-                                            finished=keep)  # fmt: skip
-                results = distributed.map_sharded(run, cases, ctx)
-            records += case_records(cases, results, algorithm=name, **fields, **meta)
+                played, results = run_suite(
+                    cases, **common, **job, torch_seed=args.torch_seed, device=device, progress=bar,
+                    finished=None if ctx.active else done.__setitem__,
+                    map_cases=functools.partial(distributed.map_sharded, ctx=ctx),
+                )  # fmt: skip
+            records += played
             done = {}
             took = time.perf_counter() - start
             shown = [k for k in ("CSR", "ISR", "avg_throughput") if all(k in r for r in results)]
@@ -266,9 +258,8 @@ def _eval(args: argparse.Namespace) -> int:
                 print(f"{name:<14} {what}: {len(cases)} episodes in {took:.1f} s  {means}", file=sys.stderr)
     except KeyboardInterrupt:
         ids = sorted(done)
-        partial = records + case_records(
-            [cases[i] for i in ids], [done[i] for i in ids], algorithm=name, **fields, **meta
-        )
+        name, fields = record_fields(**common, **{k: v for k, v in job.items() if k != "policy"})  # the job cut short
+        partial = records + case_records([cases[i] for i in ids], [done[i] for i in ids], algorithm=name, **fields)
         if partial and ctx.main:
             out = Path(args.out)  # r.json or r.json.gz -> r.partial.json
             kept = out.with_name(out.name.removesuffix(".gz").removesuffix(".json") + ".partial.json")

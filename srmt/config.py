@@ -208,7 +208,7 @@ PRESETS["follower-lite"] = TrainConfig(
 # 2 x 4 batches of 4 environment-rounds from the aggregate of the last 16 rounds; 60 rounds.
 PRESETS["imitation-lifelong-mazes"] = replace(
     PRESETS["lifelong-mazes-small"], algo="imitation", rollout=128, episode_steps=128, lr=1e-3, epochs=2,
-    total_steps=16 * 64 * 128 * 60, eval_every=5, checkpoint_every=5, keep_checkpoints=1,
+    total_steps=16 * 64 * 128 * 60, log_every=1, eval_every=5, checkpoint_every=5, keep_checkpoints=1,
 )  # fmt: skip
 PRESETS["lifelong-mazes-authors"] = replace(
     PRESETS["lifelong-mazes-small"], num_envs=64, total_steps=2_000_000_000, model=MODEL_SIZES["lifelong-authors"]

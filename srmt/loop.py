@@ -83,6 +83,9 @@ class Learner:
 
     LOSS_KEYS: ClassVar[tuple[str, ...]] = ()  # the losses that get a column in log.csv
     DISTRIBUTED: ClassVar[bool] = False  # whether it trains over several torchrun processes
+    # state_dict entries too large to travel (imitation's aggregate of labelled rounds): a sweep's park,
+    # which goes into git, leaves them out, and a run resumed from it rebuilds them
+    LOCAL_KEYS: ClassVar[tuple[str, ...]] = ()
 
     policy: nn.Module
     optimizer: torch.optim.Optimizer
@@ -322,7 +325,7 @@ class TrainingRun:
         return save_checkpoint(self.ckpt_dir, self.update, self._payload(), self.cfg.keep_checkpoints)
 
     def _payload(self) -> dict:
-        return {
+        payload = {
             "config": self.cfg.to_json(),
             **self.learner.state_dict(),
             "update": self.update,
@@ -331,6 +334,9 @@ class TrainingRun:
             "best_score": list(self.best),
             "solved_streak": self.solved_streak,
         }
+        if self.learner.LOCAL_KEYS:
+            payload["local_keys"] = list(self.learner.LOCAL_KEYS)
+        return payload
 
     def _restore(self, data: dict) -> None:
         self.learner.load_state_dict(data)

@@ -11,9 +11,9 @@ from pathlib import Path
 
 from .checkpoint import load_checkpoint
 from .config import preset
+from .eval.play import run_suite
 from .eval.plots import generalisation
-from .eval.results import case_records, markdown_report, write_results
-from .eval.runner import evaluate
+from .eval.results import markdown_report, write_results
 from .eval.suites import suite_cases
 from .tasks import QUICK_LENGTHS
 from .training import make_run, policy_from_checkpoint
@@ -52,9 +52,8 @@ def quickstart(
         data = load_checkpoint(best if best.exists() else run)
         policy, _ = policy_from_checkpoint(data)
         trained = time.perf_counter() - start
-        results = evaluate(cases, policy, greedy=False)
-        records += case_records(cases, results, algorithm=core.upper(), suite="custom", reward=reward, train_seed=seed,
-                                checkpoint=data["path"])  # fmt: skip
+        played, results = run_suite(cases, suite="custom", policy=policy, cfg=cfg, checkpoint=data["path"])
+        records += played
         ep = render_episode(policy=policy, length=ANIMATION_LENGTH, seed=0)
         write_episode(ep, out / f"episode_{core}.svg", title=f"{core.upper()} on a corridor of {ANIMATION_LENGTH}")
         csr = sum(r["CSR"] for r in results) / len(results)

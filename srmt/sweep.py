@@ -35,8 +35,8 @@ from pathlib import Path
 from .config import TrainConfig, preset
 from .models.config import MODEL_SIZES
 
-REGIMES = ("ours", "paper", "crowd", "lifelong", "follower", "smoke")
-LIFELONG_REGIMES = ("lifelong", "follower")
+REGIMES = ("ours", "paper", "crowd", "lifelong", "follower", "imitation", "smoke")
+LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
@@ -47,6 +47,9 @@ REGIME_DOCS = {
     "follower": "the follower-lite preset (FollowerLite's training: Follower's observation, reward and PPO settings, "
     "64 agents on the training mazes, 20,447,232 agent-steps); core empty is FollowerLite's network "
     "(FollowerLite-ours), the other cores the lifelong size on Follower's observation; tested on lifelong-mazes",
+    "imitation": "the imitation-lifelong-mazes preset (imitation of PIBT on the training mazes, 64 agents: behaviour "
+    "cloning then DAgger, 60 rounds of 128 steps), tested on lifelong-mazes; its parks leave the aggregate of "
+    "labelled rounds behind (a run resumed from one starts a new aggregate)",
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
@@ -63,7 +66,7 @@ LIFELONG_EVAL_EVERY_AGENT_STEPS = 2_048_000
 # The test suite of each regime, and for the smoke regime (which only tests the runner) the corridor
 # lengths of a custom suite instead of the 580 test episodes.
 TEST_SUITES = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None), "lifelong": ("lifelong-mazes", None),
-               "follower": ("lifelong-mazes", None)}  # fmt: skip
+               "follower": ("lifelong-mazes", None), "imitation": ("lifelong-mazes", None)}  # fmt: skip
 TOTAL_STEPS = 20_000_000
 # How often the running runs' newest checkpoints are copied into out/inflight: every blob committed
 # stays in every clone, so often enough that a lost machine costs at most half an hour of training.
@@ -107,6 +110,11 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     if spec.regime in LIFELONG_REGIMES:
         if baseline:
             raise ValueError(f"cores: {spec.core} has no lifelong preset; the {spec.regime} regime trains PPO's cores")
+        if spec.regime == "imitation":  # its own rounds and evaluations (every 5 rounds)
+            base = preset("imitation-lifelong-mazes")
+            model = replace(base.model, core=spec.core)
+            return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
+                           model=model, stop_when_solved=0)  # fmt: skip
         if spec.regime == "follower":
             base = preset("follower-lite")
             model = (
@@ -155,10 +163,10 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     """Trains (or resumes) one run, evaluates its best.pt on the test suite, writes its records and
     summary. Called in a child process by ``run_sweep``."""
     from .checkpoint import list_checkpoints, load_checkpoint, save_policy
-    from .eval.results import case_records, write_results
-    from .eval.runner import evaluate
+    from .eval.play import run_suite
+    from .eval.results import write_results
     from .eval.suites import suite_cases
-    from .training import algo_label, make_run, policy_from_checkpoint
+    from .training import make_run, policy_from_checkpoint
 
     folder = work / spec.name
     cfg = regime_config(spec, total_steps, threads)
@@ -177,13 +185,10 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     data = load_checkpoint(best)
     policy, _ = policy_from_checkpoint(data)
     start = time.perf_counter()
-    cases = suite_cases(suite, lengths)
-    results = evaluate(cases, policy)
+    records, results = run_suite(suite_cases(suite, lengths), suite=suite, policy=policy, cfg=cfg,
+                                 algorithm=spec.algorithm, checkpoint=f"{spec.name}/{best.name}",
+                                 regime=spec.regime)  # fmt: skip
     eval_s = time.perf_counter() - start
-    records = case_records(cases, results, algorithm=spec.algorithm, suite=suite, greedy=False, backend="srmt",
-                           reward=spec.reward, train_seed=spec.seed, core=spec.core, regime=spec.regime,
-                           observation=cfg.model.observation, algo=algo_label(cfg),
-                           checkpoint=f"{spec.name}/{best.name}")  # fmt: skip
     write_results(records, out / "records" / f"{spec.name}.json.gz", indent=None, csv_too=False)
     curve = learning_curve(folder)
     summary = {
@@ -245,7 +250,7 @@ def park(folder: Path, parked: Path) -> bool:
     only resuming from it would need), config, log and training wall time (``WallClock``) into
     ``parked``, replacing the previous copy as a whole, so a reader never sees half of one. Returns
     False when there is no new checkpoint to park."""
-    from .checkpoint import list_checkpoints, load_checkpoint, save_policy
+    from .checkpoint import list_checkpoints, load_checkpoint, save_policy, save_travelling
 
     checkpoints = list_checkpoints(folder / "checkpoints")
     if not checkpoints or (parked / "checkpoints" / checkpoints[-1].name).exists():
@@ -253,7 +258,11 @@ def park(folder: Path, parked: Path) -> bool:
     tmp, old = parked.with_name(parked.name + ".tmp"), parked.with_name(parked.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / "checkpoints").mkdir(parents=True)
-    shutil.copyfile(checkpoints[-1], tmp / "checkpoints" / checkpoints[-1].name)  # written atomically by the run
+    newest = load_checkpoint(checkpoints[-1])
+    if newest.get("local_keys"):  # what is too large for git stays behind (the resumed run rebuilds it)
+        save_travelling(newest, tmp / "checkpoints" / checkpoints[-1].name)
+    else:
+        shutil.copyfile(checkpoints[-1], tmp / "checkpoints" / checkpoints[-1].name)  # written atomically by the run
     if (folder / "best.pt").exists():  # the best policy so far, for the final evaluation: its weights only
         save_policy(load_checkpoint(folder / "best.pt"), tmp / "best.pt")
     for name in PARKED_FILES:

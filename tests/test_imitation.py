@@ -134,3 +134,21 @@ def test_ppo_fine_tunes_from_an_imitation_checkpoint(tmp_path):
     other = replace(cfg, model=replace(cfg.model, hidden=32))
     with pytest.raises(ValueError, match=r"^init_from: .* holds another model \(hidden differ\)$"):
         make_run(other, tmp_path / "bad", progress=False)
+
+
+def test_a_park_leaves_the_aggregate_behind_and_a_run_resumed_from_it_rebuilds_one(tmp_path):
+    from srmt.sweep import RunSpec, park, regime_config
+
+    run, parked = tmp_path / "run", tmp_path / "parked"
+    make_run(bottleneck(2), run, progress=False).run()
+    assert park(run, parked)
+    full, travelling = load_checkpoint(run), load_checkpoint(parked)
+    assert full["imitation_buffer"]["size"] == 2 and "imitation_buffer" not in travelling
+    assert all(torch.equal(travelling["model"][k], v) for k, v in full["model"].items())
+    assert "optimizer" in travelling and travelling["update"] == 2  # the rest of what resuming needs
+    resumed = make_run(bottleneck(3), parked, resume=True, progress=False)
+    assert resumed.learner.buffer.size == 0  # a new aggregate
+    resumed.run()
+    assert resumed.learner.buffer.size == 1 and load_checkpoint(parked)["update"] == 3
+    cfg = regime_config(RunSpec("imitation", "follower", "rmt", 2))
+    assert (cfg.algo, cfg.model.core, cfg.seed, cfg.task) == ("imitation", "rmt", 2, "lifelong-mazes")

@@ -33,6 +33,7 @@ from .buffer import LabelledRounds
 
 class Imitation(Learner):
     LOSS_KEYS = ("cross_entropy", "accuracy", "rollout_agreement", "beta", "grad_norm")
+    LOCAL_KEYS = ("imitation_buffer",)  # 190 MB at the lifelong preset's 16 rounds
 
     def __init__(self, cfg: TrainConfig, env, device: torch.device, ctx: distributed.Context):
         super().__init__(cfg, env, device, ctx)
@@ -134,11 +135,13 @@ class Imitation(Learner):
         return {k: v / n for k, v in sums.items()}
 
     # ---------------------------------------------------------------------------------------------
-    # Checkpoints: the base state and the aggregate (so that a resumed run continues exactly)
+    # Checkpoints: the base state and the aggregate (so that a resumed run continues exactly; a sweep's
+    # park leaves the aggregate out, and a run resumed from it starts a new one)
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), "imitation_buffer": self.buffer.state_dict()}
 
     def load_state_dict(self, data: dict) -> None:
         super().load_state_dict(data)
-        self.buffer.load_state_dict(data["imitation_buffer"])
+        if "imitation_buffer" in data:
+            self.buffer.load_state_dict(data["imitation_buffer"])
