@@ -44,3 +44,13 @@ def test_train_bench_keeps_the_thread_count_it_is_given(capsys):
         assert header["torch_threads"] == wanted and header["results"][0]["train_agent_steps_per_s"] > 0
     finally:
         torch.set_num_threads(before)
+
+
+def test_expert_bench_times_the_planning_of_both_pibts(capsys):
+    import json
+
+    rows = bench.run_expert_bench(seconds=0.03, as_json=True, envs=2, agents=8)
+    assert [r["expert"] for r in rows] == ["pibt-c", "pibt-python"]
+    assert all(r["labelled_agent_steps_per_s"] > 0 for r in rows)
+    header = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert header["bench"] == "expert" and (header["envs"], header["agents"]) == (2, 8)
