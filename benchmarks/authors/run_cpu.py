@@ -1,0 +1,30 @@
+"""Runs the authors' ``train.py`` (Aloriosa/srmt at c987bb4) unchanged on a machine without a GPU.
+
+Their ``Experiment`` model has no ``device`` field, so ``--device=cpu`` on their command line is dropped
+before sample-factory parses its own config, which then defaults to the GPU. This wrapper adds
+``--device=cpu`` to the arguments sample-factory parses and then calls their ``main()`` with the command
+line it was given. Run it from their checkout, with their virtual environment:
+
+    cd $AUTHORS/srmt && $AUTHORS/venv/bin/python /path/to/benchmarks/authors/run_cpu.py --experiment=... ...
+"""
+
+import os
+import sys
+
+sys.path.insert(0, os.getcwd())  # their checkout: its srmt package and train.py
+
+import srmt.training_utils as training_utils  # noqa: E402  (theirs, not this project's srmt)
+
+_parse_full_cfg = training_utils.parse_full_cfg
+
+
+def _on_cpu(parser, argv=None):
+    return _parse_full_cfg(parser, argv=[*(argv or []), "--device=cpu"])
+
+
+training_utils.parse_full_cfg = _on_cpu
+
+import train  # noqa: E402
+
+if __name__ == "__main__":
+    train.main()
