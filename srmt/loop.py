@@ -275,7 +275,9 @@ class TrainingRun:
             self.solved_streak = self.solved_streak + 1 if mean["CSR"] == 1.0 else 0
         if score >= self.best:  # on ties the later (longer-trained) policy wins
             self.best = score
-            save_checkpoint(self.out, 0, self._payload(), keep=0, name="best.pt")
+            # what acting, shipping and the sweep's final evaluation read: no state too large to travel
+            payload = {k: v for k, v in self._payload().items() if k not in (*self.learner.LOCAL_KEYS, "local_keys")}
+            save_checkpoint(self.out, 0, payload, keep=0, name="best.pt")
         return logged
 
     # ---------------------------------------------------------------------------------------------

@@ -146,9 +146,18 @@ def test_a_park_leaves_the_aggregate_behind_and_a_run_resumed_from_it_rebuilds_o
     assert full["imitation_buffer"]["size"] == 2 and "imitation_buffer" not in travelling
     assert all(torch.equal(travelling["model"][k], v) for k, v in full["model"].items())
     assert "optimizer" in travelling and travelling["update"] == 2  # the rest of what resuming needs
+
     resumed = make_run(bottleneck(3), parked, resume=True, progress=False)
     assert resumed.learner.buffer.size == 0  # a new aggregate
     resumed.run()
     assert resumed.learner.buffer.size == 1 and load_checkpoint(parked)["update"] == 3
     cfg = regime_config(RunSpec("imitation", "follower", "rmt", 2))
     assert (cfg.algo, cfg.model.core, cfg.seed, cfg.task) == ("imitation", "rmt", 2, "lifelong-mazes")
+
+
+def test_best_policy_is_kept_without_the_aggregate(tmp_path):
+    cfg = replace(bottleneck(2), eval_every=1, eval_seeds=1)
+    make_run(cfg, tmp_path / "run", progress=False).run()
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert "imitation_buffer" not in best and "local_keys" not in best and "model" in best
+    assert "imitation_buffer" in load_checkpoint(tmp_path / "run")  # the run's own checkpoints keep it
