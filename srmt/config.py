@@ -20,6 +20,7 @@ from .mamba.config import MambaConfig
 from .models.config import MODEL_SIZES, ModelConfig
 from .parsing import count
 from .qplex.config import QplexConfig
+from .tasks import TRAIN_TASKS
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ class TrainConfig:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {
             "algo": ALGOS,
-            "task": ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random"),
+            "task": TRAIN_TASKS,
             "instances": ("fresh", "fixed"),
             "lr_schedule": ("kl_adaptive", "constant", "linear"),
             "reward": (*REWARD_NAMES, "follower"),

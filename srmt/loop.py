@@ -36,7 +36,7 @@ from .eval.runner import evaluate
 from .progress import duration
 from .runfolder import Interrupted, prepare_run_folder, stop_signals
 from .runlog import RunLog
-from .tasks import check_observation, make_train_env, train_map_cases
+from .tasks import check_observation, get_task, make_train_env, train_map_cases
 from .threads import set_threads, threads_per_job
 
 
@@ -268,7 +268,7 @@ class TrainingRun:
         results = evaluate(cases, self.policy, greedy=False, device=self.device)
         self.policy.train()
         mean = {k: sum(r[k] for r in results) / len(results) for k in results[0]}
-        if "avg_throughput" in mean:  # lifelong: the best policy is the one with the highest throughput
+        if get_task(cfg.task).lifelong:  # the best policy is the one with the highest throughput
             score, logged = (mean["avg_throughput"], 0.0), {"eval_throughput": mean["avg_throughput"]}
         else:
             score, logged = (mean["CSR"], mean["ISR"]), {"eval_CSR": mean["CSR"], "eval_ISR": mean["ISR"]}

@@ -15,6 +15,7 @@ from srmt.tasks import (
     MAP_SETS,
     TEST_LENGTHS,
     TRAIN_LENGTHS,
+    Case,
     bottleneck_train_env,
     eval_env,
     map_set,
@@ -305,3 +306,86 @@ def test_the_engine_imports_nothing_from_the_models():
                 continue
             offenders += [f"{path.name}: {n}" for n in names if n.startswith(("..models", "srmt.models"))]
     assert offenders == []
+
+
+# -------------------------------------------------------------------------------------------------
+# Task objects: the one place a task is described
+
+
+def test_every_task_object_builds_its_cases_records_and_settings():
+    from srmt.tasks import TASK_OBJECTS, TASKS, get_task
+    from srmt.tasks.task import Task
+
+    assert set(TASKS) == {name for name, t in TASK_OBJECTS.items() if t.trainable}
+    for ms in MAP_SETS.values():
+        for case in ms.cases()[:2]:
+            task = get_task(case.task)
+            layout = task.layout(case)
+            grid = task.record_grid(case)
+            assert layout.max_episode_steps == case.max_steps and "map_name" in grid, (ms.name, case)
+            assert task.lifelong == (task.settings["on_target"] == "restart") == ms.name.startswith("lifelong-")
+    assert get_task("lifelong-mazes").episode_steps() == 128 and get_task("lifelong-random").episode_steps() == 256
+    assert get_task("crowd").episode_salt(Case(5, 0, 110, 4, "crowd")) != get_task("bottleneck").episode_salt(
+        Case(5, 0, 110)
+    )
+    assert all(isinstance(t, Task) for t in TASK_OBJECTS.values())
+    with pytest.raises(ValueError, match="task: unknown name 'mazes'; valid: bottleneck"):
+        get_task("mazes")
+
+
+def test_a_task_without_training_environments_refuses_to_train():
+    from srmt.config import TrainConfig
+    from srmt.tasks import make_train_env
+
+    cfg = TrainConfig()
+    object.__setattr__(cfg, "task", "lifelong-warehouse")  # past config validation, as a hand-edited run could be
+    with pytest.raises(ValueError, match="task: lifelong-warehouse has no training environments; valid: bottleneck"):
+        make_train_env(cfg)
+
+
+def test_a_new_task_is_one_object(monkeypatch):
+    """A task added as one Task subclass is evaluated, recorded and trained on with no other change."""
+    from srmt.config import TrainConfig
+    from srmt.envs.layout import Layout
+    from srmt.eval.results import make_record
+    from srmt.eval.runner import episode_seed, evaluate
+    from srmt.tasks import TASK_OBJECTS, make_train_env, registry, train_map_cases
+    from srmt.tasks.bottleneck import ENGINE_SETTINGS
+    from srmt.tasks.task import Task
+
+    class Hall(Task):  # one agent walking a straight hall of ``length`` cells
+        name = "hall"
+        settings = ENGINE_SETTINGS
+        trainable = True
+
+        def layout(self, case: Case) -> Layout:
+            return make_layout("a" + "." * (case.length - 2) + "A", max_episode_steps=case.max_steps)
+
+        def episode_steps(self, length: int, agents: int = 1) -> int:
+            return 2 * length
+
+        def record_grid(self, case: Case) -> dict:
+            return {"map_name": f"hall-L{case.length}", "seed": case.seed}
+
+        def episode_salt(self, case: Case) -> int:
+            return 7
+
+        def train_env(self, cfg, num_envs, env_offset, device):
+            layout = self.layout(Case(6, 0, cfg.episode_steps, 1, self.name))
+            return GridEnv([layout] * num_envs, device=device, env_offset=env_offset, **self.settings)
+
+        def train_cases(self, seeds: int, episode_steps: int) -> list[Case]:
+            return [Case(6, s, episode_steps, 1, self.name) for s in range(seeds)]
+
+    monkeypatch.setitem(TASK_OBJECTS, "hall", Hall())
+    monkeypatch.setattr(registry, "TASKS", (*registry.TASKS, "hall"))
+    cases = train_map_cases("hall", 2, 12)
+    (a, b) = evaluate(cases, scripted="path_following")
+    assert a["CSR"] == b["CSR"] == 1.0 and a["ep_length"] == 5  # five steps down a hall of six cells
+    record = make_record(a, 6, 1, agents=1, task="hall", algorithm="path_following")
+    assert record["env_grid_search"] == {"map_name": "hall-L6", "seed": 1}
+    assert episode_seed(cases[0]) == 6 * 1009 + 7
+    cfg = TrainConfig(num_envs=3, episode_steps=12)
+    object.__setattr__(cfg, "task", "hall")
+    env = make_train_env(cfg)
+    assert env.B == 3 and env.N == 1

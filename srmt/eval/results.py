@@ -22,20 +22,12 @@ SUMMARY_METRICS = ("CSR", "ISR", "SoC")
 
 
 def make_record(metrics: dict, length: int, seed: int, *, agents: int = 2, task: str = "bottleneck", **meta) -> dict:
-    """A pogema-toolbox record; crowd and lifelong episodes also name their number of agents
-    (``num_agents``), lifelong ones their benchmark map, as the benchmark's own records do."""
-    grid = {"map_name": f"bottleneck-L{length}", "corridor_length": length, "seed": seed}
-    if task == "lifelong-warehouse":  # one map, environment seeds (the benchmark's records keep the seed)
-        grid = {"map_name": "wfi_warehouse", "num_agents": agents, "seed": seed}
-    elif task.startswith("lifelong-"):
-        from ..tasks.lifelong import lifelong_map_name
+    """A pogema-toolbox record; its ``env_grid_search`` is the task's (``Task.record_grid``): crowd and
+    lifelong episodes also name their number of agents (``num_agents``), lifelong ones their benchmark
+    map, as the benchmark's own records do."""
+    from ..tasks import Case, get_task
 
-        grid = {"map_name": lifelong_map_name(task.removeprefix("lifelong-"), seed), "num_agents": agents}
-    elif task.startswith("shapes-"):  # an unseen geometry: its family is a column of the tables
-        family = task.removeprefix("shapes-")
-        grid = {"map_name": f"{family}-L{length}", "family": family, "corridor_length": length, "seed": seed}
-    elif task == "crowd":
-        grid = {"map_name": f"crowd-N{agents}-L{length}", "corridor_length": length, "num_agents": agents, "seed": seed}
+    grid = get_task(task).record_grid(Case(length, seed, 0, agents, task))
     return {"metrics": metrics, "env_grid_search": grid, **meta}
 
 
@@ -216,11 +208,13 @@ def published_columns(records: list[dict], names: Sequence[str] = PUBLISHED_SHOW
     """The POGEMA benchmark's published mean throughput per N for the suite of lifelong ``records``:
     [(name, {N: mean})]; empty for other suites or without the data file."""
     suite = str(records[0].get("suite", "")) if records else ""
-    if not suite.startswith("lifelong-") or not path.exists():
+    if not path.exists():
+        return []
+    sets = json.loads(path.read_text())["sets"].get(suite, {})  # the benchmark's lifelong sets only
+    if not sets:
         return []
     from ..tasks import map_set
 
-    sets = json.loads(path.read_text())["sets"].get(suite, {})
     total = len(map_set(suite).seeds)  # episodes per N of the suite
     columns = []
     for name in (n for n in names if n in sets):

@@ -19,6 +19,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+# The tasks with training environments (``--task``); the registry checks that its Task objects agree.
+TRAIN_TASKS = ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random")
 # The POGEMA benchmark's own names of its lifelong map sets.
 SUITE_ALIASES = {"validation-mazes": "lifelong-mazes", "validation-random": "lifelong-random",
                  "wfi_warehouse": "lifelong-warehouse"}  # fmt: skip

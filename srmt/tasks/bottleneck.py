@@ -21,6 +21,8 @@ import torch
 
 from ..envs.grid import GridEnv
 from ..envs.layout import Layout, make_layout
+from .case import Case
+from .task import Task
 
 BOTTLENECK_WIDTH = 9
 CORRIDOR_COL = 4
@@ -124,3 +126,31 @@ def bottleneck_train_env(
         env_offset=env_offset,
         **ENGINE_SETTINGS,
     )
+
+
+class BottleneckTask(Task):
+    """The paper's task: two agents, two rooms, one corridor."""
+
+    name = "bottleneck"
+    settings = ENGINE_SETTINGS
+    trainable = True
+
+    def layout(self, case: Case) -> Layout:
+        return bottleneck_layout(case.length, case.seed, case.max_steps)
+
+    def episode_steps(self, length: int, agents: int = 2) -> int:
+        return test_episode_steps(length)
+
+    def record_grid(self, case: Case) -> dict:
+        return {"map_name": f"bottleneck-L{case.length}", "corridor_length": case.length, "seed": case.seed}
+
+    def train_env(self, cfg, num_envs: int, env_offset: int, device: str | torch.device) -> GridEnv:
+        return bottleneck_train_env(num_envs, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
+                                    episode_steps=cfg.episode_steps, device=device, env_offset=env_offset,
+                                    total_envs=cfg.num_envs)  # fmt: skip
+
+    def train_cases(self, seeds: int, episode_steps: int) -> list[Case]:
+        return [Case(L, s, episode_steps) for L in TRAIN_LENGTHS for s in range(seeds)]
+
+
+BOTTLENECK = BottleneckTask()

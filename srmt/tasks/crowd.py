@@ -24,6 +24,8 @@ import torch
 from ..envs.grid import GridEnv
 from ..envs.layout import Layout, make_layout
 from .bottleneck import BOTTLENECK_WIDTH, CORRIDOR_COL, ENGINE_SETTINGS, TRAIN_EPISODE_STEPS, TRAIN_LENGTHS
+from .case import Case
+from .task import Task
 
 CROWD_TRAIN_AGENTS = (2, 4, 6, 8)
 CROWD_TEST_AGENTS = (2, 4, 6, 8, 12, 16)
@@ -103,3 +105,35 @@ def crowd_train_env(
 
     return GridEnv(layouts, layout_fn=fresh, reward=reward, observation="srmt", device=device, env_offset=env_offset,
                    num_agents=max(CROWD_TRAIN_AGENTS), **ENGINE_SETTINGS)  # fmt: skip
+
+
+class CrowdTask(Task):
+    """N agents through the Bottleneck's corridor."""
+
+    name = "crowd"
+    settings = ENGINE_SETTINGS
+    trainable = True
+
+    def layout(self, case: Case) -> Layout:
+        return crowd_layout(case.length, case.agents, case.seed, case.max_steps)
+
+    def episode_steps(self, length: int, agents: int = 2) -> int:
+        return crowd_episode_steps(length, agents)
+
+    def record_grid(self, case: Case) -> dict:
+        return {"map_name": f"crowd-N{case.agents}-L{case.length}", "corridor_length": case.length,
+                "num_agents": case.agents, "seed": case.seed}  # fmt: skip
+
+    def episode_salt(self, case: Case) -> int:
+        return case.agents * 100_003 + 17  # crowds of different sizes on one corridor: other streams
+
+    def train_env(self, cfg, num_envs: int, env_offset: int, device: str | torch.device) -> GridEnv:
+        return crowd_train_env(num_envs, reward=cfg.reward, seed=cfg.seed, episode_steps=cfg.episode_steps,
+                               device=device, env_offset=env_offset)  # fmt: skip
+
+    def train_cases(self, seeds: int, episode_steps: int) -> list[Case]:
+        return [Case(L, s, episode_steps, n, self.name) for n in CROWD_TRAIN_AGENTS for L in TRAIN_LENGTHS
+                for s in range(seeds)]  # fmt: skip
+
+
+CROWD = CrowdTask()

@@ -18,12 +18,16 @@ import torch
 from ..envs.grid import GridEnv
 from ..envs.layout import Layout
 from .bottleneck import TRAIN_EPISODE_STEPS
+from .case import Case
+from .task import Task
 
 LIFELONG_AGENTS = (8, 16, 24, 32, 48, 64)
 LIFELONG_SETTINGS = dict(collision_system="soft", on_target="restart", obs_radius=5)
 LIFELONG_ENV_SEED = 0  # the benchmark's environment seed (starts, goals) on every map
 WAREHOUSE_AGENTS = (32, 64, 96, 128, 160, 192)
 WAREHOUSE = "wfi_warehouse"
+VALIDATION_STEPS = {"mazes": 128, "random": 256}  # the benchmark's episode limits per map set
+WAREHOUSE_STEPS = 256
 
 
 def lifelong_map_name(kind: str, map_seed: int) -> str:
@@ -97,3 +101,69 @@ def lifelong_train_env(
     return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation=observation,
                    device=device, env_offset=env_offset, canvas_shape=(21, 21), num_agents=agents,
                    **LIFELONG_SETTINGS)  # fmt: skip
+
+
+class LifelongTask(Task):
+    """The benchmark's mazes or random maps (``kind``): seeds 0-127 of a case are the validation maps,
+    higher ones the training maps; every map has the benchmark's environment seed 0."""
+
+    settings = LIFELONG_SETTINGS
+    trainable = True
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self.name = f"lifelong-{kind}"
+
+    def layout(self, case: Case) -> Layout:
+        return lifelong_layout(self.kind, case.seed, case.agents, case.max_steps)
+
+    def episode_steps(self, length: int = 0, agents: int = 64) -> int:
+        return VALIDATION_STEPS[self.kind]
+
+    def record_grid(self, case: Case) -> dict:
+        return {"map_name": lifelong_map_name(self.kind, case.seed), "num_agents": case.agents}
+
+    def pogema_grid(self, case: Case, layout: Layout) -> dict:
+        # pogema draws the starts and goals from the map and environment seed, as ours replicate
+        from .benchmark_maps import benchmark_map, to_ascii
+
+        grid = to_ascii(benchmark_map(lifelong_map_name(self.kind, case.seed)))
+        return dict(map=grid, num_agents=case.agents, seed=LIFELONG_ENV_SEED, max_episode_steps=case.max_steps,
+                    **self.settings)  # fmt: skip
+
+    def train_env(self, cfg, num_envs: int, env_offset: int, device: str | torch.device) -> GridEnv:
+        return lifelong_train_env(num_envs, task=self.name, agents=cfg.agents, reward=cfg.reward, seed=cfg.seed,
+                                  observation=cfg.model.observation, episode_steps=cfg.episode_steps, device=device,
+                                  env_offset=env_offset)  # fmt: skip
+
+    def train_cases(self, seeds: int, episode_steps: int) -> list[Case]:
+        # The first training maps (never the validation maps), 64 agents, episodes as long as the
+        # benchmark's validation episodes of this map set (128 steps on mazes), not the training
+        # episodes: 8 environments make a small batch, slow per agent-step, and a throughput needs
+        # no long episode.
+        return [Case(0, 128 + s, self.episode_steps(), 64, self.name) for s in range(8 * seeds)]
+
+
+class WarehouseTask(Task):
+    """The one ``wfi_warehouse`` map; a case's seed is the environment's (starts and goals). Zero-shot only."""
+
+    name = "lifelong-warehouse"
+    settings = LIFELONG_SETTINGS
+
+    def layout(self, case: Case) -> Layout:
+        return warehouse_layout(case.agents, case.seed, case.max_steps)
+
+    def episode_steps(self, length: int = 0, agents: int = 192) -> int:
+        return WAREHOUSE_STEPS
+
+    def record_grid(self, case: Case) -> dict:  # the benchmark's records keep the seed
+        return {"map_name": WAREHOUSE, "num_agents": case.agents, "seed": case.seed}
+
+    def pogema_grid(self, case: Case, layout: Layout) -> dict:
+        from .benchmark_maps import WFI_WAREHOUSE
+
+        return dict(map=WFI_WAREHOUSE, num_agents=case.agents, seed=case.seed, max_episode_steps=case.max_steps,
+                    **self.settings)  # fmt: skip
+
+
+LIFELONG_TASKS = (LifelongTask("mazes"), LifelongTask("random"), WarehouseTask())

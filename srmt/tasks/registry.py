@@ -1,5 +1,5 @@
-"""The task registry: task names to their modules' layouts, training environments and map sets.
-Imported through ``srmt.tasks``, whose names load from here on first use."""
+"""The task registry: task names to their ``Task`` objects (``task.py``, one per task module) and the map
+sets played on them. Imported through ``srmt.tasks``, whose names load from here on first use."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ import torch
 
 from ..envs.grid import GridEnv
 from ..envs.layout import Layout
-from . import SUITE_ALIASES, suite_name
+from . import SUITE_ALIASES, TRAIN_TASKS, suite_name
 from .bottleneck import (
+    BOTTLENECK,
     ENGINE_SETTINGS,
     INSTANCES,
     QUICK_LENGTHS,
@@ -25,8 +26,9 @@ from .bottleneck import (
     test_episode_steps,
 )
 from .case import Case
-from .corridor import corridor_train_env
+from .corridor import CORRIDOR_TASK, corridor_train_env
 from .crowd import (
+    CROWD,
     CROWD_TEST_AGENTS,
     CROWD_TEST_LENGTHS,
     CROWD_TRAIN_AGENTS,
@@ -37,47 +39,50 @@ from .crowd import (
 from .lifelong import (
     LIFELONG_AGENTS,
     LIFELONG_SETTINGS,
+    LIFELONG_TASKS,
     WAREHOUSE_AGENTS,
     lifelong_layout,
     lifelong_train_env,
     warehouse_layout,
 )
-from .shapes import FAMILIES, SHAPE_LENGTHS, shape_episode_steps, shape_family, shape_layout
+from .shapes import FAMILIES, SHAPE_LENGTHS, SHAPE_TASKS
+from .task import Task
 
-TASKS = ("bottleneck", "crowd", "corridor", "lifelong-mazes", "lifelong-random")
+# Every task, by name. A new task: its module with its Task object, and the object here.
+TASK_OBJECTS: dict[str, Task] = {t.name: t for t in (BOTTLENECK, CROWD, CORRIDOR_TASK, *LIFELONG_TASKS, *SHAPE_TASKS)}
+TASKS = tuple(name for name, t in TASK_OBJECTS.items() if t.trainable)  # the values of ``--task``
+if TASKS != TRAIN_TASKS:  # the light copy that config.py and the CLI's help read without importing torch
+    raise ImportError(f"srmt.tasks.TRAIN_TASKS {TRAIN_TASKS} differs from the trainable tasks {TASKS}")
 __all__ = [  # the tasks' names that the rest of srmt uses, in one place (through ``srmt.tasks``)
-    "CROWD_TEST_AGENTS", "CROWD_TEST_LENGTHS", "CROWD_TRAIN_AGENTS", "ENGINE_SETTINGS", "INSTANCES", "LIFELONG_AGENTS",
-    "LIFELONG_SETTINGS", "MAP_SETS", "QUICK_LENGTHS", "TASKS", "TEST_LENGTHS", "TEST_SEEDS", "TRAIN_EPISODE_STEPS",
-    "TRAIN_LENGTHS", "Case", "MapSet", "bottleneck_layout", "bottleneck_train_env", "case_layout", "check_observation",
-    "check_policy_fits",
-    "corridor_train_env",
-    "crowd_episode_steps", "crowd_layout", "crowd_train_env", "engine_settings", "eval_env", "lifelong_layout",
-    "lifelong_train_env", "make_train_env", "map_set", "suite_name", "task_radius", "test_episode_steps",
-    "train_map_cases", "SUITE_ALIASES", "WAREHOUSE_AGENTS", "warehouse_layout",
+    "bottleneck_layout", "bottleneck_train_env", "Case", "case_layout", "check_observation", "check_policy_fits",
+    "corridor_train_env", "crowd_episode_steps", "crowd_layout", "CROWD_TEST_AGENTS", "CROWD_TEST_LENGTHS",
+    "CROWD_TRAIN_AGENTS", "crowd_train_env", "ENGINE_SETTINGS", "engine_settings", "eval_env", "get_task",
+    "INSTANCES", "LIFELONG_AGENTS", "lifelong_layout", "LIFELONG_SETTINGS", "lifelong_train_env", "make_train_env",
+    "map_set", "MAP_SETS", "MapSet", "QUICK_LENGTHS", "SUITE_ALIASES", "suite_name", "Task", "TASK_OBJECTS",
+    "task_radius", "TASKS", "test_episode_steps", "TEST_LENGTHS", "TEST_SEEDS", "TRAIN_EPISODE_STEPS",
+    "TRAIN_LENGTHS", "train_map_cases", "WAREHOUSE_AGENTS", "warehouse_layout",
 ]  # fmt: skip
 
 
+def get_task(name: str) -> Task:
+    """The ``Task`` object of a task name (``bottleneck``, ``lifelong-mazes``, ``shapes-zigzag``, ...)."""
+    try:
+        return TASK_OBJECTS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"task: unknown name {name!r}; valid: {', '.join(TASK_OBJECTS)}") from None
+
+
 def case_layout(case: Case) -> Layout:
-    if case.task.startswith("shapes-"):
-        return shape_layout(shape_family(case.task), case.length, case.seed, case.max_steps)
-    if case.task == "crowd":
-        return crowd_layout(case.length, case.agents, case.seed, case.max_steps)
-    if case.task == "lifelong-warehouse":
-        return warehouse_layout(case.agents, case.seed, case.max_steps)
-    if case.task.startswith("lifelong-"):
-        return lifelong_layout(case.task.removeprefix("lifelong-"), case.seed, case.agents, case.max_steps)
-    return bottleneck_layout(case.length, case.seed, case.max_steps)
+    return get_task(case.task).layout(case)
 
 
 def engine_settings(task: str) -> dict:
-    return LIFELONG_SETTINGS if task.startswith("lifelong-") else ENGINE_SETTINGS
+    return get_task(task).settings
 
 
 def task_radius(task: str, observation: str = "srmt") -> int:
     """The observation radius a task's policies see (Follower's observations: their own, e.g. 3)."""
-    from ..envs.observe import observation_radius
-
-    return observation_radius(observation, engine_settings(task)["obs_radius"])
+    return get_task(task).obs_radius(observation)
 
 
 def check_observation(task: str, model) -> None:
@@ -88,7 +93,7 @@ def check_observation(task: str, model) -> None:
     if obs not in OBSERVATIONS or obs == "pogema":
         valid = [name for name in OBSERVATIONS if name != "pogema"]
         raise ValueError(f"observation: unknown value {obs!r}; valid: {', '.join(valid)}")
-    if obs in PLANNED and not task.startswith("lifelong-"):
+    if obs in PLANNED and not get_task(task).planned_observation:
         raise ValueError(f"observation: {obs} (Follower's planner) is for the lifelong tasks, not {task}")
     radius = task_radius(task, obs)
     if model.obs_radius != radius:
@@ -110,8 +115,8 @@ def check_policy_fits(trained_task: str, obs_radius: int, tasks: Sequence[str], 
 
     def fits(task: str) -> bool:
         same = engine_settings(task) == engine_settings(trained_task)
-        return same and task_radius(task, observation) == obs_radius and (observation == "srmt" or
-                                                                         task.startswith("lifelong-"))  # fmt: skip
+        seen = observation == "srmt" or get_task(task).planned_observation
+        return same and seen and task_radius(task, observation) == obs_radius
 
     for task in sorted(set(tasks)):
         if not fits(task):
@@ -138,12 +143,7 @@ class MapSet:
     """the unseen geometries' families (task ``shapes``): one case per family x length x seed"""
 
     def episode_steps(self, length: int, agents: int = 2, task: str | None = None) -> int:
-        task = task or self.task
-        if self.episode_limit:
-            return self.episode_limit
-        if task.startswith("shapes-"):
-            return shape_episode_steps(shape_family(task), length)
-        return crowd_episode_steps(length, agents) if task == "crowd" else test_episode_steps(length)
+        return self.episode_limit or get_task(task or self.task).episode_steps(length, agents)
 
     def cases(self) -> list[Case]:
         tasks = [f"shapes-{f}" for f in self.families] or [self.task]
@@ -155,11 +155,13 @@ MAP_SETS = {
     "bottleneck-test": MapSet("bottleneck-test", TEST_LENGTHS),
     "bottleneck-train": MapSet("bottleneck-train", TRAIN_LENGTHS, episode_limit=TRAIN_EPISODE_STEPS),
     "bottleneck-quick": MapSet("bottleneck-quick", QUICK_LENGTHS),
-    "lifelong-mazes": MapSet("lifelong-mazes", (0,), tuple(range(128)), 128, LIFELONG_AGENTS, "lifelong-mazes"),
-    "lifelong-random": MapSet("lifelong-random", (0,), tuple(range(128)), 256, LIFELONG_AGENTS, "lifelong-random"),
+    # the lifelong sets' episode limits are their tasks' (``episode_limit`` None); the warehouse's seeds
+    # are environment seeds on the one map
+    "lifelong-mazes": MapSet("lifelong-mazes", (0,), tuple(range(128)), None, LIFELONG_AGENTS, "lifelong-mazes"),
+    "lifelong-random": MapSet("lifelong-random", (0,), tuple(range(128)), None, LIFELONG_AGENTS, "lifelong-random"),
     "lifelong-warehouse": MapSet(
-        "lifelong-warehouse", (0,), tuple(range(128)), 256, WAREHOUSE_AGENTS, "lifelong-warehouse"
-    ),  # the seeds are environment seeds on the one map
+        "lifelong-warehouse", (0,), tuple(range(128)), None, WAREHOUSE_AGENTS, "lifelong-warehouse"
+    ),  # fmt: skip
     "crowd-test": MapSet("crowd-test", CROWD_TEST_LENGTHS, agents=CROWD_TEST_AGENTS, task="crowd"),
     "bottleneck-shapes": MapSet("bottleneck-shapes", SHAPE_LENGTHS, task="shapes", families=FAMILIES),
     "crowd-train": MapSet(
@@ -171,19 +173,7 @@ MAP_SETS = {
 def train_map_cases(task: str, seeds: int, episode_steps: int) -> list[Case]:
     """The periodic evaluation of a training run: its task's training maps, test seeds 0..seeds-1
     (none for the corridor smoke task)."""
-    if task == "bottleneck":
-        return [Case(L, s, episode_steps) for L in TRAIN_LENGTHS for s in range(seeds)]
-    if task == "crowd":
-        return [Case(L, s, episode_steps, n, "crowd") for n in CROWD_TRAIN_AGENTS for L in TRAIN_LENGTHS
-                for s in range(seeds)]  # fmt: skip
-    if task.startswith("lifelong-"):
-        # The first training maps (never the validation maps), 64 agents, episodes as long as the
-        # benchmark's validation episodes of that map set (128 steps on mazes), not the training
-        # episodes: 8 environments make a small batch, slow per agent-step, and a throughput needs
-        # no long episode.
-        steps = MAP_SETS[task].episode_steps(0, 64) if task in MAP_SETS else episode_steps
-        return [Case(0, 128 + s, steps, 64, task) for s in range(8 * seeds)]
-    return []
+    return get_task(task).train_cases(seeds, episode_steps)
 
 
 def map_set(name: str) -> MapSet:
@@ -219,20 +209,8 @@ def eval_env(
 def make_train_env(cfg, device: str | torch.device = "cpu", rank: int = 0, world: int = 1) -> GridEnv:
     """The training environments a ``TrainConfig`` asks for; with ``world`` processes, process
     ``rank``'s equal slice of them."""
+    task = get_task(cfg.task)
+    if not task.trainable:
+        raise ValueError(f"task: {cfg.task} has no training environments; valid: {', '.join(TASKS)}")
     per_rank = cfg.num_envs // world
-    offset = rank * per_rank
-    if cfg.task == "bottleneck":
-        return bottleneck_train_env(per_rank, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
-                                    episode_steps=cfg.episode_steps, device=device, env_offset=offset,
-                                    total_envs=cfg.num_envs)  # fmt: skip
-    if cfg.task == "crowd":
-        return crowd_train_env(per_rank, reward=cfg.reward, seed=cfg.seed, episode_steps=cfg.episode_steps,
-                               device=device, env_offset=offset)  # fmt: skip
-    if cfg.task == "corridor":
-        return corridor_train_env(per_rank, reward=cfg.reward, episode_steps=cfg.episode_steps, device=device,
-                                  env_offset=offset)  # fmt: skip
-    if cfg.task.startswith("lifelong-"):
-        return lifelong_train_env(per_rank, task=cfg.task, agents=cfg.agents, reward=cfg.reward, seed=cfg.seed,
-                                  observation=cfg.model.observation, episode_steps=cfg.episode_steps, device=device,
-                                  env_offset=offset)  # fmt: skip
-    raise ValueError(f"task: unknown name {cfg.task!r}; valid: {', '.join(TASKS)}")
+    return task.train_env(cfg, per_rank, rank * per_rank, device)

@@ -26,7 +26,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..envs.layout import Layout, make_layout
-from .bottleneck import BOTTLENECK_WIDTH, CORRIDOR_COL, check_length
+from .bottleneck import BOTTLENECK_WIDTH, CORRIDOR_COL, ENGINE_SETTINGS, check_length
+from .case import Case
+from .task import Task
 
 FAMILIES = ("zigzag", "parallel", "bay", "branch", "rooms")
 SHAPE_LENGTHS = (5, 10, 20, 40)
@@ -114,6 +116,24 @@ def shape_layout(family: str, length: int, seed: int | None, max_episode_steps: 
     return make_layout(grid, starts, goals, max_episode_steps=max_episode_steps)
 
 
-def shape_family(task: str) -> str:
-    """``shapes-zigzag`` -> ``zigzag``: a case's task names its family."""
-    return task.removeprefix("shapes-")
+class ShapeTask(Task):
+    """One unseen geometry's family (``shapes-<family>``), under the Bottleneck's rules; nothing trains on it."""
+
+    settings = ENGINE_SETTINGS
+
+    def __init__(self, family: str):
+        self.family = family
+        self.name = f"shapes-{family}"
+
+    def layout(self, case: Case) -> Layout:
+        return shape_layout(self.family, case.length, case.seed, case.max_steps)
+
+    def episode_steps(self, length: int, agents: int = 2) -> int:
+        return shape_episode_steps(self.family, length)
+
+    def record_grid(self, case: Case) -> dict:  # the family is a column of the tables
+        return {"map_name": f"{self.family}-L{case.length}", "family": self.family, "corridor_length": case.length,
+                "seed": case.seed}  # fmt: skip
+
+
+SHAPE_TASKS = tuple(ShapeTask(f) for f in FAMILIES)

@@ -11,8 +11,7 @@ from ..envs.grid import GridEnv
 from ..envs.layout import make_layout
 from ..eval.runner import episode_seed, policy_act_fn, scripted_act_fn
 from ..eval.suites import Case
-from ..tasks import ENGINE_SETTINGS, MAP_SETS, case_layout, engine_settings, test_episode_steps
-from ..tasks.crowd import crowd_episode_steps
+from ..tasks import ENGINE_SETTINGS, MAP_SETS, case_layout, engine_settings, get_task
 from .record import Episode, record_episode
 
 
@@ -37,12 +36,8 @@ def render_episode(
         case = Case(length, seed, max_steps or 256, agents, task)
         layout = make_layout(map_text, max_episode_steps=case.max_steps)
     else:
-        if task.startswith("lifelong-"):
-            steps, length = max_steps or MAP_SETS[suite].episode_limit, 0
-        else:
-            limit = crowd_episode_steps(length, agents) if task == "crowd" else test_episode_steps(length)
-            steps = max_steps or limit
-        case = Case(length, seed, steps, agents, task)
+        length = 0 if get_task(task).lifelong else length  # a lifelong map set's maps have no corridor
+        case = Case(length, seed, max_steps or get_task(task).episode_steps(length, agents), agents, task)
         layout = case_layout(case)
     settings = ENGINE_SETTINGS if map_text is not None else engine_settings(task)
     env = GridEnv([layout], auto_reset=False, observation="srmt", **settings)
