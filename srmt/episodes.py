@@ -44,13 +44,17 @@ class EpisodeStats:
 
 
 class EpisodeTracker:
-    """The flags a collector feeds its policy, kept across steps of an auto-resetting engine.
+    """The flags every loop over the engine feeds its policy (collectors, the evaluator, the recorder),
+    kept across steps.
 
     Before a step, ``active`` (B, N) are the agents that act and ``reset`` (B, N) the agents whose core
     starts afresh (every agent at its episode's first step). ``after_step`` takes the step's reward
     (B, N) and ``info``, adds the acting agents' mean reward to each environment's return, closes the
     episodes that finished into ``stats`` (its own, or one kept across trackers) and moves the flags
-    on; it returns how many finished."""
+    on; it returns how many finished. Each environment's first finished episode also stays in
+    ``results`` (metric -> (B,), NaN until it ends; ``recorded`` (B,) says which have): what an
+    evaluation of an engine without auto-reset reads, where a finished environment keeps reporting
+    its episode."""
 
     def __init__(self, env: GridEnv, info: dict, stats: EpisodeStats | None = None):
         self.env = env
@@ -58,6 +62,8 @@ class EpisodeTracker:
         self.reset = env.exists.clone()
         self.returns = torch.zeros(env.B, device=env.device)
         self.stats = stats if stats is not None else EpisodeStats(env.device, episode_keys(env))
+        self.recorded = torch.zeros(env.B, dtype=torch.bool, device=env.device)
+        self.results: dict[str, torch.Tensor] = {}
 
     @property
     def first(self) -> torch.Tensor:
@@ -69,10 +75,17 @@ class EpisodeTracker:
         self.returns += (reward * self.active).sum(1) / env.exists.sum(1)
         finished = 0
         if "episode" in info:
-            ids = info["episode"]["env_ids"]
-            self.stats.add(info["episode"], self.returns[ids])
+            episode = info["episode"]
+            ids = episode["env_ids"]
+            self.stats.add(episode, self.returns[ids])
             self.returns[ids] = 0.0
             finished = len(ids)
+            fresh = ~self.recorded[ids]
+            for key, value in episode.items():
+                if key != "env_ids":
+                    column = self.results.setdefault(key, torch.full((env.B,), float("nan"), device=env.device))
+                    column[ids[fresh]] = value[fresh].to(column.dtype)
+            self.recorded[ids[fresh]] = True
         self.reset = info["done"][:, None] & env.exists
         self.active = info["active"].clone()
         return finished

@@ -148,20 +148,22 @@ def test_lifelong_sequences_match_pogema():
         np.testing.assert_array_equal(lay.goals[i, : len(seq)], np.asarray(seq))
 
 
-def test_run_in_pogema_drives_the_real_environment_like_ours():
-    """Any policy of ours runs inside pogema_v0: same actions, same metrics as our engine."""
-    from srmt.envs.pogema_adapter import run_in_pogema
+def test_play_in_pogema_drives_the_real_environment_like_ours():
+    """Any policy of ours runs inside pogema_v0 on pogema's own observations: same actions, same metrics
+    as our engine."""
+    from srmt.envs.pogema_adapter import play_in_pogema
 
     gc = pogema.GridConfig(size=8, density=0.2, num_agents=4, seed=11, obs_radius=2, collision_system="soft",
                            on_target="finish", max_episode_steps=40)  # fmt: skip
     seen = []
 
-    def act(obs, info):
+    def act(obs, state, reset, active, step):
+        assert bool(reset.all()) == (step == 0)
         seen.append(obs)
         g = torch.Generator().manual_seed(len(seen))
-        return torch.randint(0, 5, (1, obs.shape[1]), generator=g)
+        return torch.randint(0, 5, (1, obs.shape[1]), generator=g), state
 
-    ref = run_in_pogema(gc, act)[0]
+    ref = play_in_pogema(gc, act, torch.zeros(1, 4, 0))
     ours = env_from_grid_configs([gc], auto_reset=False)
     obs, _ = ours.reset()
     for k, pogema_obs in enumerate(seen):

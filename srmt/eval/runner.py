@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
+from ..episodes import EpisodeTracker
 from ..models.config import policy_observation
 from ..models.policy import NUM_ACTIONS, ActorCritic
-from ..tasks import ENGINE_SETTINGS, LIFELONG_SETTINGS, eval_env
+from ..tasks import case_layout, eval_env, get_task
 from ..threads import adapt_threads
 from .sampling import gumbel_noise
 from .suites import Case
@@ -30,8 +30,8 @@ ActFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int], 
 
 def episode_seed(case: Case, torch_seed: int = 0) -> int:
     """The per-episode sampling seed of a test case (the reference fixes one per episode)."""
-    crowd = (case.agents * 100_003 + 17) if case.task == "crowd" else 0
-    return (torch_seed * 1_000_003 + case.length * 1009 + case.seed + crowd) % 2**31
+    salt = get_task(case.task).episode_salt(case)
+    return (torch_seed * 1_000_003 + case.length * 1009 + case.seed + salt) % 2**31
 
 
 def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None = None) -> ActFn:
@@ -69,27 +69,18 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor, progress=None) -
     if env.auto_reset:
         raise ValueError("env: run_episodes needs an engine built with auto_reset=False")
     obs, info = env.reset()
-    reset, active = env.exists.clone(), info["active"]
-    keys = metric_keys(env)
-    results = {k: torch.full((env.B,), float("nan"), device=env.device) for k in keys}
-    recorded = torch.zeros(env.B, dtype=torch.bool, device=env.device)
+    episodes = EpisodeTracker(env, info)
     step = 0
-    while not bool(recorded.all()):
+    while not bool(episodes.recorded.all()):
         adapt_threads()
-        actions, state = act(obs, state, reset, active, step)
-        obs, _, _, _, info = env.step(actions)
+        actions, state = act(obs, state, episodes.reset, episodes.active, step)
+        obs, reward, _, _, info = env.step(actions)
         step += 1
-        if "episode" in info:
-            ep = info["episode"]
-            fresh = ~recorded[ep["env_ids"]]
-            ids = ep["env_ids"][fresh]
-            for k in keys:
-                results[k][ids] = ep[k][fresh]
-            recorded[ids] = True
-            if progress is not None:
-                progress.update(len(ids))
-        reset, active = torch.zeros_like(reset), info["active"]
-    return results
+        before = int(episodes.recorded.sum())
+        episodes.after_step(reward, info)
+        if progress is not None:
+            progress.update(int(episodes.recorded.sum()) - before)
+    return {k: episodes.results[k] for k in metric_keys(env)}
 
 
 def _batches(cases: Sequence[Case], spread: float = 2.0, max_agents: int = 8192) -> list[list[int]]:
@@ -160,7 +151,6 @@ def evaluate_policy(policy: ActorCritic, env: GridEnv, greedy: bool, seed: int =
 # The same episodes inside the real pogema package
 
 
-@torch.no_grad()
 def evaluate_in_pogema(
     cases: Sequence[Case],
     policy: ActorCritic,
@@ -171,75 +161,29 @@ def evaluate_in_pogema(
     progress=None,
     finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
-    """Plays each case in a real ``pogema_v0`` environment: pogema moves the agents (and, lifelong, draws
-    their next goals) and reports the metrics; our policy sees its observation computed from pogema's
-    grid at every step (through a one-environment mirror of our engine, so both backends share one
-    observation code, Follower's planner included)."""
-    from pogema import pogema_v0
+    """Plays each case in a real ``pogema_v0`` environment (``envs/pogema_adapter.play_in_pogema``):
+    pogema moves the agents (and, lifelong, draws their next goals) and reports the metrics; our policy
+    sees its observation computed from pogema's grid at every step (through a one-environment mirror of
+    our engine, so both backends share one observation code, Follower's planner included)."""
+    from ..envs.pogema_adapter import play_in_pogema
 
+    observation = observation or policy_observation(policy)
     results = []
     for case in cases:
-        mirror = eval_env([case], observation=observation or policy_observation(policy))
-        mirror.reset()  # the mirror's planner plans the first step here; later steps after each sync
-        env = pogema_v0(grid_config=pogema_grid_config(case, mirror.layouts[0]))
-        env.reset()
-        seeds = torch.tensor([episode_seed(case, torch_seed)])
-        act = policy_act_fn(policy, greedy, seeds)
-        state = policy.initial_state(1, mirror.N)
-        reset = torch.ones(1, mirror.N, dtype=torch.bool)
-        step = 0
-        while True:
-            sync_mirror(mirror, env.unwrapped.grid, plan=step > 0)
-            actions, state = act(mirror.observe(), state, reset, mirror.active, step)
-            _, _, terminated, truncated, infos = env.step(actions[0].tolist())
-            step += 1
-            reset = torch.zeros_like(reset)
-            if all(terminated) or all(truncated):
-                results.append({k: float(v) for k, v in infos[0]["metrics"].items()})
-                if finished is not None:
-                    finished(len(results) - 1, results[-1])
-                if progress is not None:
-                    progress.update(1)
-                break
+        layout = case_layout(case)
+        act = policy_act_fn(policy, greedy, torch.tensor([episode_seed(case, torch_seed)]))
+        state = policy.initial_state(1, len(layout.starts))
+        results.append(play_in_pogema(pogema_grid_config(case, layout), act, state, observation))
+        if finished is not None:
+            finished(len(results) - 1, results[-1])
+        if progress is not None:
+            progress.update(1)
     return results
 
 
 def pogema_grid_config(case: Case, layout):
-    """The ``GridConfig`` of a test case: the Bottleneck's map, starts and goals; a lifelong case's map
-    and environment seed, from which pogema draws the starts and goals ours replicate."""
+    """The ``GridConfig`` of a test case (``Task.pogema_grid``): the Bottleneck's map, starts and goals; a
+    lifelong case's map and environment seed, from which pogema draws the starts and goals ours replicate."""
     from pogema import GridConfig
 
-    if not case.task.startswith("lifelong-"):
-        return GridConfig(map=layout.obstacles.astype(int).tolist(), agents_xy=layout.starts.tolist(),
-                          targets_xy=layout.goals[:, 0].tolist(), max_episode_steps=case.max_steps, seed=case.seed,
-                          **ENGINE_SETTINGS)  # fmt: skip
-    from ..tasks.benchmark_maps import WFI_WAREHOUSE, benchmark_map, to_ascii
-    from ..tasks.lifelong import LIFELONG_ENV_SEED, lifelong_map_name
-
-    if case.task == "lifelong-warehouse":  # one map; the case's seed is the environment's
-        grid, seed = WFI_WAREHOUSE, case.seed
-    else:  # the case's seed is the map's; every map has environment seed 0
-        name = lifelong_map_name(case.task.removeprefix("lifelong-"), case.seed)
-        grid, seed = to_ascii(benchmark_map(name)), LIFELONG_ENV_SEED
-    return GridConfig(map=grid, num_agents=case.agents, seed=seed, max_episode_steps=case.max_steps,
-                      **LIFELONG_SETTINGS)  # fmt: skip
-
-
-def sync_mirror(mirror: GridEnv, grid, plan: bool) -> None:
-    """Copies pogema's positions, goals, activity and agent board into a one-environment engine, whose
-    shortest-path fields follow the agents' new goals; with ``plan``, its planner (if any) then updates
-    as the engine's own step would."""
-    W = mirror.W
-    pos = np.asarray(grid.positions_xy, dtype=np.int64)
-    mirror.pos = torch.from_numpy(pos[:, 0] * W + pos[:, 1])[None]
-    goal = np.asarray(grid.finishes_xy, dtype=np.int64)
-    goal = torch.from_numpy(goal[:, 0] * W + goal[:, 1])[None]
-    moved = (goal != mirror.goal).nonzero(as_tuple=True)  # lifelong: agents pogema gave a new goal
-    mirror.goal = goal
-    if mirror.paths is not None:
-        mirror.paths.refresh(*moved)
-    mirror.active = torch.tensor([[bool(grid.is_active[i]) for i in range(len(pos))]])
-    board = np.asarray(grid.positions, dtype=np.float32).reshape(-1)
-    mirror.board[0, : board.size] = torch.from_numpy(board)
-    if plan and mirror.planner is not None:
-        mirror.planner.update()
+    return GridConfig(**get_task(case.task).pogema_grid(case, layout))

@@ -30,8 +30,6 @@ import numpy as np
 import torch
 from gymnasium import Wrapper
 
-from ..envs.layout import make_layout
-
 try:
     from pogema_toolbox.algorithm_config import AlgoBase
 except ImportError as err:  # the module is importable only beside the toolbox
@@ -55,9 +53,9 @@ class SrmtAlgoConfig(AlgoBase):
 
 
 class MirrorObservations(Wrapper):
-    """Replaces pogema's observations by ``observe(mirror)`` of a one-environment srmt engine kept in step
-    with pogema's grid: each agent's observation is a dict ``{"obs": (C, S, S), "active": bool, "reset":
-    bool}``, ``reset`` true on an episode's first step."""
+    """Replaces pogema's observations by those of a ``PogemaMirror`` (``envs/pogema_adapter.py``): each
+    agent's observation is a dict ``{"obs": (C, S, S), "active": bool, "reset": bool}``, ``reset`` true on
+    an episode's first step."""
 
     def __init__(self, env, observation: str, radius: int | None = None):
         super().__init__(env)
@@ -66,34 +64,26 @@ class MirrorObservations(Wrapper):
         self.mirror = None
 
     def _wrap(self, reset: bool) -> list[dict]:
-        from ..eval.runner import sync_mirror
-
-        grid = self.env.unwrapped.grid
-        sync_mirror(self.mirror, grid, plan=not reset)
-        obs = self.mirror.observe()[0].numpy()
-        active = self.mirror.active[0].tolist()
+        engine = self.mirror.engine
+        obs = engine.observe()[0].numpy()
+        active = engine.active[0].tolist()
         return [{"obs": o, "active": a, "reset": reset} for o, a in zip(obs, active)]
 
     def reset(self, **kwargs):
-        from ..envs.grid import GridEnv
+        from ..envs.pogema_adapter import PogemaMirror
 
         _, infos = self.env.reset(**kwargs)
-        env = self.env.unwrapped
-        gc, grid = env.grid_config, env.grid
+        gc = self.env.unwrapped.grid_config
         if self.radius is not None and gc.obs_radius != self.radius:
             raise ValueError(f"obs_radius: the policy was trained with radius {self.radius}; the environment "
                              f"has {gc.obs_radius} (set obs_radius: {self.radius})")  # fmt: skip
-        obstacles = np.asarray(grid.get_obstacles(ignore_borders=True), dtype=bool)
-        starts = np.asarray(grid.get_agents_xy(ignore_borders=True), dtype=np.int64)
-        goals = np.asarray(grid.get_targets_xy(ignore_borders=True), dtype=np.int64)[:, None]  # (N, 1, 2)
-        layout = make_layout(obstacles, starts, goals, max_episode_steps=gc.max_episode_steps)
-        self.mirror = GridEnv([layout], obs_radius=gc.obs_radius, collision_system=gc.collision_system,
-                              on_target=gc.on_target, auto_reset=False, observation=self.observation)  # fmt: skip
-        self.mirror.reset()
+        self.mirror = PogemaMirror(self.env, self.observation)
+        self.mirror.start()
         return self._wrap(reset=True), infos
 
     def step(self, actions):
         _, rewards, terminated, truncated, infos = self.env.step(actions)
+        self.mirror.sync()
         return self._wrap(reset=False), rewards, terminated, truncated, infos
 
 
@@ -151,7 +141,7 @@ class PibtAlgorithm:
     def act(self, observations: list[dict]) -> list[int]:
         from ..scripted import PIBT
 
-        mirror = observations[0]["mirror"]
+        mirror = observations[0]["mirror"]  # the engine of the preprocessing's PogemaMirror
         if self.planner is None or observations[0].get("reset"):
             self.planner = PIBT(mirror, torch.tensor([self.config.seed or 0]))
         return self.planner.actions()[0].tolist()
@@ -163,7 +153,7 @@ class PibtObservations(MirrorObservations):
     def _wrap(self, reset: bool) -> list[dict]:
         out = super()._wrap(reset)
         for o in out:
-            o["mirror"] = self.mirror
+            o["mirror"] = self.mirror.engine
         return out
 
 

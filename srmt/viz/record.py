@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from ..envs.grid import GridEnv
+from ..episodes import EpisodeTracker
 from ..eval.runner import ActFn
 
 
@@ -39,25 +40,21 @@ def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: in
         return np.stack([rows.cpu().numpy(), cols.cpu().numpy()], 1)
 
     positions, goals, active, memories = [where(env.pos)], [where(env.goal)], [env.active[0, :n].cpu().numpy()], []
-    reset = env.exists.clone()
-    step, metrics = 0, {}
-    while True:
-        actions, state = act(obs, state, reset, env.active, step)
+    episodes = EpisodeTracker(env, info)
+    step = 0
+    while not bool(episodes.recorded[0]):
+        actions, state = act(obs, state, episodes.reset, episodes.active, step)
         if memory_dim:
             memories.append(state[0, :n, :memory_dim].cpu().numpy())
-        obs, _, _, _, info = env.step(actions)
+        obs, reward, _, _, info = env.step(actions)
+        episodes.after_step(reward, info)
         step += 1
         if progress is not None:
             progress.update(1)
-        reset = torch.zeros_like(reset)
         positions.append(where(env.pos))
         goals.append(where(env.goal))
         active.append(env.active[0, :n].cpu().numpy())
-        if bool(info["done"][0]):
-            ep = info["episode"]
-            k = int((ep["env_ids"] == 0).nonzero()[0, 0])
-            metrics = {key: float(v[k]) for key, v in ep.items() if key != "env_ids"}
-            break
+    metrics = {key: float(v[0]) for key, v in episodes.results.items()}
     return Episode(
         obstacles=env.layouts[0].obstacles,
         positions=np.stack(positions),
