@@ -43,8 +43,7 @@ class Imitation(Learner):
         self.optimizer = fused_adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
         self.lr = cfg.lr
         self.sampler = torch.Generator(device=device).manual_seed(cfg.seed)
-        window = 2 * cfg.model.obs_radius + 1
-        self.buffer = LabelledRounds(cfg.imitation.buffer_rounds, (cfg.model.obs_channels, window, window))
+        self.buffer = LabelledRounds(cfg.imitation.buffer_rounds, cfg.model.obs_shape)
         self._stats = EpisodeStats(env.device, episode_keys(env))
         self._distances = None  # the expert's distance fields, kept from one round to the next
 

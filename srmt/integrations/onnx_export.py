@@ -57,10 +57,9 @@ def export_policy(policy, cfg, path: str | Path, opset: int = 17) -> Path:
     policy = policy.eval()
     step = OneStep(policy)
     m = cfg.model
-    S = 2 * m.obs_radius + 1
     B, N = 1, 2
     init = torch.from_numpy(initial_state(policy))
-    args = (torch.zeros(B, N, m.obs_channels, S, S), init.expand(B, N, -1).contiguous(),
+    args = (torch.zeros(B, N, *m.obs_shape), init.expand(B, N, -1).contiguous(),
             torch.ones(B, N, dtype=torch.bool), torch.ones(B, N, dtype=torch.bool))  # fmt: skip
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -27,9 +27,8 @@ from .networks import Actor, Critic, WorldModel, sample_categoricals
 class MambaAgent(nn.Module):
     def __init__(self, model_cfg: ModelConfig, cfg: MambaConfig):
         super().__init__()
-        window = 2 * model_cfg.obs_radius + 1
         self.cfg, self.model_cfg = cfg, model_cfg
-        self.obs_dim = model_cfg.obs_channels * window * window
+        self.obs_dim = model_cfg.obs_channels * model_cfg.window**2
         self.model = WorldModel(self.obs_dim, cfg)
         self.actor = Actor(cfg)
         self.critic = Critic(cfg)

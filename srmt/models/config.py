@@ -40,6 +40,16 @@ class ModelConfig:
     reset_memory: bool = True
     """reset memory and history at an episode's start (False: the reference code's training)"""
 
+    @property
+    def window(self) -> int:
+        """The observation window's side, ``2 * obs_radius + 1``."""
+        return 2 * self.obs_radius + 1
+
+    @property
+    def obs_shape(self) -> tuple[int, int, int]:
+        """One agent's observation: (channels, window, window)."""
+        return (self.obs_channels, self.window, self.window)
+
 
 # The model sizes srmt trains: the Bottleneck's (the paper's), the lifelong one of the shipped
 # ``*-lifelong-mazes.pt`` policies (preset lifelong-mazes-small, a CPU size), and the authors' lifelong

@@ -26,8 +26,7 @@ class ActorCritic(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
-        window = 2 * cfg.obs_radius + 1
-        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, window, cfg.hidden,
+        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, cfg.window, cfg.hidden,
                                       projection=cfg.projection, relu_skip=cfg.relu_skip)  # fmt: skip
         self.core = make_core(cfg)
         self.actor = nn.Linear(self.core.out_dim, NUM_ACTIONS)

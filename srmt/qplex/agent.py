@@ -25,8 +25,7 @@ class QAgent(nn.Module):
     def __init__(self, cfg: ModelConfig, rnn_hidden: int = 64):
         super().__init__()
         self.cfg = cfg
-        window = 2 * cfg.obs_radius + 1
-        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, window, cfg.hidden)
+        self.encoder = SpatialEncoder(cfg.obs_channels, cfg.encoder_filters, cfg.encoder_blocks, cfg.window, cfg.hidden)
         self.inp = nn.Linear(cfg.hidden + NUM_ACTIONS, rnn_hidden)
         self.rnn = nn.GRU(rnn_hidden, rnn_hidden)
         self.q = nn.Linear(rnn_hidden, NUM_ACTIONS)

@@ -49,9 +49,8 @@ class QPLEX(Learner):
         self.optimizer = torch.optim.RMSprop(self.params, lr=cfg.lr, alpha=0.99, eps=1e-5)
         self.lr = cfg.lr
         self.sampler = torch.Generator(device=device).manual_seed(cfg.seed)
-        window = 2 * cfg.model.obs_radius + 1
         max_steps = cfg.episode_steps  # every training task cuts its episodes there
-        self.replay = EpisodeReplay(q.buffer_episodes, max_steps, env.N, (cfg.model.obs_channels, window, window),
+        self.replay = EpisodeReplay(q.buffer_episodes, max_steps, env.N, cfg.model.obs_shape,
                                     cells, self.device)  # fmt: skip
         self.episodes = 0  # collected
         self.gradient_steps = 0
