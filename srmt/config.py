@@ -86,6 +86,10 @@ class TrainConfig:
     init_from: str = ""
     """a checkpoint or run folder whose policy weights start this run (fine-tuning, e.g. PPO from an
     imitation policy); its model must be this run's"""
+    critic_warmup: int = 0
+    """PPO: updates at the run's start in which only the value head learns (the policy, its encoder and
+    core stay as they are, the learning rate is not adapted): a policy fine-tuned from --init-from is then
+    not pushed around by the advantages of an untrained critic"""
     init_algo: str = ""
     """set from init_from's checkpoint: the algorithm(s) that trained the starting weights (records name
     the run's algorithm e.g. imitation+ppo)"""
@@ -101,7 +105,7 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
-        for name in ("eval_every", "stop_when_solved", "threads"):
+        for name in ("eval_every", "stop_when_solved", "threads", "critic_warmup"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be 0 or more, got {getattr(self, name)}")
         for name in ("lr", "lr_min", "lr_max", "target_kl", "clip", "value_clip"):

@@ -136,6 +136,26 @@ def test_ppo_fine_tunes_from_an_imitation_checkpoint(tmp_path):
         make_run(other, tmp_path / "bad", progress=False)
 
 
+def test_critic_warmup_trains_the_value_head_alone_then_everything(tmp_path):
+    make_run(bottleneck(2), tmp_path / "im", progress=False).run()
+    start = load_checkpoint(tmp_path / "im")["model"]
+    cfg = replace(preset("bottleneck-sparse"), num_envs=16, minibatches=2, total_steps=16 * 2 * 8 * 2, rollout=8,
+                  eval_every=0, threads=1, checkpoint_every=1, keep_checkpoints=3, init_from=str(tmp_path / "im"),
+                  critic_warmup=2, log_every=1)  # fmt: skip
+    make_run(cfg, tmp_path / "ft", progress=False).run()
+    warm = load_checkpoint(tmp_path / "ft")["model"]
+    moved = {k for k, v in start.items() if not torch.equal(warm[k], v)}
+    assert moved == {"critic.weight", "critic.bias"}  # after two warm-up updates: the value head only
+    rows = read_log(tmp_path / "ft")
+    assert [r["charts/lr"] for r in rows] == [cfg.lr, cfg.lr]  # and the KL rule left the rate alone
+    longer = replace(cfg, total_steps=16 * 2 * 8 * 3)
+    make_run(longer, tmp_path / "ft", resume=True, progress=False).run()
+    after = load_checkpoint(tmp_path / "ft")["model"]
+    assert not torch.equal(after["actor.weight"], warm["actor.weight"])  # the third update trains the policy
+    with pytest.raises(ValueError, match="critic_warmup: must be 0 or more, got -1"):
+        replace(cfg, critic_warmup=-1).validate()
+
+
 def test_a_park_leaves_the_aggregate_behind_and_a_run_resumed_from_it_rebuilds_one(tmp_path):
     from srmt.sweep import RunSpec, park, regime_config
 

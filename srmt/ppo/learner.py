@@ -40,16 +40,24 @@ class PPO(Learner):
         adapt_threads()
         rollout = self.worker.collect(cfg.rollout)
         adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
-        losses = self._optimise(rollout, adv, ret)
+        warmup = update < cfg.critic_warmup
+        losses = self._optimise(rollout, adv, ret, critic_only=warmup)
         losses["kl"] = self._kl_after_update(rollout)
-        if cfg.lr_schedule == "kl_adaptive":
+        if warmup:
+            pass  # the policy did not move: its KL says nothing about the learning rate
+        elif cfg.lr_schedule == "kl_adaptive":
             self._adapt_lr(losses["kl"])
         elif cfg.lr_schedule == "linear":
             self._set_lr(cfg.lr * (1.0 - (update + 1) / total_updates))
         return losses
 
-    def _optimise(self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor) -> dict[str, float]:
+    def _optimise(
+        self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor, critic_only: bool = False
+    ) -> dict[str, float]:
+        """Epochs of minibatch steps on the clipped loss; with ``critic_only``, steps of the value loss on
+        the value head alone (the encoder and core features it reads are held fixed)."""
         cfg = self.cfg
+        critic = {id(p) for p in self.policy.critic.parameters()}
         B, first = self.env.B, self.env.env_offset
         mask = r.active.float()
         params = list(self.policy.parameters())
@@ -74,8 +82,12 @@ class PPO(Learner):
                 if not torch.isfinite(parts.total):
                     raise NonFinite("the loss")
                 self.optimizer.zero_grad(set_to_none=True)
-                parts.total.backward()
+                (cfg.value_coef * parts.value if critic_only else parts.total).backward()
                 distributed.all_sum_grads(params, self.ctx)
+                if critic_only:
+                    for p in params:
+                        if id(p) not in critic:
+                            p.grad = None  # Adam leaves a parameter without a gradient (and its moments) alone
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                 self.optimizer.step()
                 # one op over all parameters: a check per tensor was 2.5% of an update on the Bottleneck
