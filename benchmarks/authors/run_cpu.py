@@ -3,13 +3,36 @@
 Their ``Experiment`` model has no ``device`` field, so ``--device=cpu`` on their command line is dropped
 before sample-factory parses its own config, which then defaults to the GPU. This wrapper adds
 ``--device=cpu`` to the arguments sample-factory parses and then calls their ``main()`` with the command
-line it was given. Run it from their checkout, with their virtual environment:
+line it was given. Their transformer core also puts its position ids on ``'cuda'`` by name at every
+forward pass (``srmt/model.py``, ``TransformerCore.forward``), which stops the inference worker at its
+first batch on a machine without CUDA; where CUDA is missing, this wrapper makes ``Tensor.to`` read a
+CUDA device as the CPU, in this process and in the workers sample-factory starts (they import this
+module again). Run it from their checkout, with their virtual environment:
 
     cd $AUTHORS/srmt && $AUTHORS/venv/bin/python /path/to/benchmarks/authors/run_cpu.py --experiment=... ...
 """
 
 import os
 import sys
+
+import torch
+
+if not torch.cuda.is_available():
+    _tensor_to = torch.Tensor.to
+
+    def _cuda_as_cpu(value):
+        if isinstance(value, str) and value.startswith("cuda"):
+            return "cpu"
+        if isinstance(value, torch.device) and value.type == "cuda":
+            return torch.device("cpu")
+        return value
+
+    def _to(self, *args, **kwargs):
+        if "device" in kwargs:
+            kwargs["device"] = _cuda_as_cpu(kwargs["device"])
+        return _tensor_to(self, *(_cuda_as_cpu(a) for a in args), **kwargs)
+
+    torch.Tensor.to = _to
 
 sys.path.insert(0, os.getcwd())  # their checkout: its srmt package and train.py
 
