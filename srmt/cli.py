@@ -87,6 +87,14 @@ def _import_follower_lite(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import_authors(args: argparse.Namespace) -> int:
+    from .authors_import import import_authors
+
+    check_writable(Path(args.out), "out", is_dir=False)
+    print(f"wrote {import_authors(args.checkpoint, args.out, args.config)}")
+    return 0
+
+
 def _models(args: argparse.Namespace) -> int:
     """Parameter counts of every core at every model size (a size that is one published network: its core only)."""
     from .models import CORES, ActorCritic
@@ -724,6 +732,11 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("onnx", help="follower-lite.onnx (learn-to-follow's model/follower-lite; a copy in checkpoints/)")
     fl.add_argument("--out", required=True, help="the checkpoint to write (.pt)")
     fl.set_defaults(func=_import_follower_lite)
+    au = sub.add_parser("import-authors", help="a checkpoint of the authors' trainer (benchmarks/authors) as ours")
+    au.add_argument("checkpoint", help="their sample-factory checkpoint, RUN/checkpoint_p0/*.pth (srmt, rmt or empty)")
+    au.add_argument("--config", help="their run's config.json (default: RUN/config.json beside checkpoint_p0)")
+    au.add_argument("--out", required=True, help="the checkpoint to write (.pt)")
+    au.set_defaults(func=_import_authors)
     return parser
 
 

@@ -15,24 +15,8 @@ module again). Run it from their checkout, with their virtual environment:
 import os
 import sys
 
-import torch
-
-if not torch.cuda.is_available():
-    _tensor_to = torch.Tensor.to
-
-    def _cuda_as_cpu(value):
-        if isinstance(value, str) and value.startswith("cuda"):
-            return "cpu"
-        if isinstance(value, torch.device) and value.type == "cuda":
-            return torch.device("cpu")
-        return value
-
-    def _to(self, *args, **kwargs):
-        if "device" in kwargs:
-            kwargs["device"] = _cuda_as_cpu(kwargs["device"])
-        return _tensor_to(self, *(_cuda_as_cpu(a) for a in args), **kwargs)
-
-    torch.Tensor.to = _to
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import compat  # noqa: E402,F401  (their code on torch 2.13 without CUDA)
 
 sys.path.insert(0, os.getcwd())  # their checkout: its srmt package and train.py
 

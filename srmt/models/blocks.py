@@ -94,18 +94,22 @@ class Attention(nn.Module):
 
 
 class TransformerBlock(nn.Module):
-    def __init__(self, dim: int, heads: int, mlp_ratio: int, dropout: float, cross: bool):
+    """``gpt2``: GPT-2's block as the authors' code uses it (Hugging Face's ``GPT2Block``): the MLP's GELU
+    in its tanh form, and the shared memories attended without a LayerNorm of their own."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: int, dropout: float, cross: bool, gpt2: bool = False):
         super().__init__()
         self.ln_self = nn.LayerNorm(dim)
         self.self_attn = Attention(dim, heads, dropout)
         self.cross = cross
         if cross:
             self.ln_cross = nn.LayerNorm(dim)
-            self.ln_memory = nn.LayerNorm(dim)
+            self.ln_memory = nn.Identity() if gpt2 else nn.LayerNorm(dim)
             self.cross_attn = Attention(dim, heads, dropout)
         self.ln_mlp = nn.LayerNorm(dim)
+        gelu = nn.GELU(approximate="tanh" if gpt2 else "none")
         self.mlp = nn.Sequential(
-            nn.Linear(dim, mlp_ratio * dim), nn.GELU(), nn.Linear(mlp_ratio * dim, dim), nn.Dropout(dropout)
+            nn.Linear(dim, mlp_ratio * dim), gelu, nn.Linear(mlp_ratio * dim, dim), nn.Dropout(dropout)
         )
 
     def keys_values(self, tokens: torch.Tensor) -> torch.Tensor:
@@ -130,7 +134,7 @@ class TransformerBlock(nn.Module):
         B, N, Q, D = rows.shape
         flat = rows.reshape(B * N, Q, D)
         out = flat + self.self_attn.attend_kv(self.ln_self(flat), kv, self_blocked)  # (B*N, Q, D)
-        if self.cross:
+        if self.cross and memory_kv is not None:  # None: no pool this step (the authors' first step)
             # Every wanted row of every agent of an environment queries the same pool.
             q = self.ln_cross(out).reshape(B, N * Q, D)
             out = out + self.cross_attn.attend_kv(q, memory_kv, memory_blocked).reshape(B * N, Q, D)

@@ -39,6 +39,12 @@ class ModelConfig:
     detach: the recurrent state enters each step as a constant (the reference code)"""
     reset_memory: bool = True
     """reset memory and history at an episode's start (False: the reference code's training)"""
+    variant: str = "paper"
+    """paper | authors: the memory cores as the authors' code computes them (for their converted weights,
+    ``srmt import-authors``): GPT-2's block (tanh GELU, no LayerNorm on the shared memories), no memory
+    token at an episode's first step (the first memory is the current token's output), a history of
+    zero vectors that attention reads from the start, and a shared pool of every agent's memory, the
+    inactive agents' too; with attn_mask causal and no reset_memory, as their code runs"""
 
     @property
     def window(self) -> int:

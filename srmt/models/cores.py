@@ -20,6 +20,7 @@ from .config import ModelConfig
 
 ATTN_MASKS = ("full", "causal")
 MEMORY_GRADS = ("through", "detach")
+VARIANTS = ("paper", "authors")
 
 
 class Core(nn.Module):
@@ -81,6 +82,12 @@ class MemoryTransformerCore(Core):
     State per agent: ``[memory (D) | history (H * D) | history slot filled (H)]``. After a reset the
     memory is the learned ``memory_init`` and the history empty (its slots masked out).
 
+    ``variant="authors"`` computes what the authors' code computes (``ModelConfig.variant``): the state
+    gains a last slot, whether the agent has taken its first step; at that first step the sequence is
+    ``[e_{t-H} .. e_t]`` at positions 0..H with no pool, and the memory head reads the current token's
+    output. Their history starts as H zero vectors that attention reads (every slot filled), and the
+    pool holds every agent's memory. It runs the step-by-step loop (``_loop``), not the fused C loop.
+
     Only the memory is recurrent. An unroll over T steps therefore builds every step's history from
     the inputs at once, and computes the keys and values of all history and current tokens in one
     pass; the loop over steps carries just the memory token (and the current token, whose output
@@ -93,16 +100,22 @@ class MemoryTransformerCore(Core):
             raise ValueError(f"attn_mask: unknown value {cfg.attn_mask!r}; valid: {', '.join(ATTN_MASKS)}")
         if cfg.memory_grad not in MEMORY_GRADS:
             raise ValueError(f"memory_grad: unknown value {cfg.memory_grad!r}; valid: {', '.join(MEMORY_GRADS)}")
+        if cfg.variant not in VARIANTS:
+            raise ValueError(f"variant: unknown value {cfg.variant!r}; valid: {', '.join(VARIANTS)}")
+        self.authors = cfg.variant == "authors"
+        if self.authors and not (memory and cfg.attn_mask == "causal" and not cfg.reset_memory):
+            raise ValueError("variant: authors is the srmt and rmt cores with attn_mask causal and no reset_memory, "
+                             "as the authors' code runs them")  # fmt: skip
         D, H = cfg.hidden, cfg.history
         self.D, self.H, self.memory, self.shared = D, H, memory, shared
         self.detach = cfg.memory_grad == "detach"
         self.applies_reset = cfg.reset_memory
         self.m = 1 if memory else 0
         self.L = self.m + H + 1
-        self.state_dim = self.m * D + H * D + H
+        self.state_dim = self.m * D + H * D + H + (1 if self.authors else 0)  # authors: + the started flag
         self.out_dim = D
         self.pos = nn.Parameter(torch.randn(self.L, D) * 0.02)
-        self.block = TransformerBlock(D, cfg.heads, cfg.mlp_ratio, cfg.dropout, cross=shared)
+        self.block = TransformerBlock(D, cfg.heads, cfg.mlp_ratio, cfg.dropout, cross=shared, gpt2=self.authors)
         self.ln_f = nn.LayerNorm(D)
         if memory:
             self.memory_init = nn.Parameter(torch.randn(D) * 0.02)
@@ -118,6 +131,9 @@ class MemoryTransformerCore(Core):
         state = torch.zeros(B, N, self.state_dim, device=device)
         if self.memory:
             state = torch.cat([self.memory_init.expand(B, N, self.D), state[..., self.D :]], -1)
+        if self.authors:  # zero vectors in every history slot, read as entries; not started
+            start = self.m * self.D + self.H * self.D
+            state[..., start : start + self.H] = 1.0
         return state
 
     def unpack(self, state: torch.Tensor):
@@ -125,7 +141,7 @@ class MemoryTransformerCore(Core):
         mD = self.m * self.D
         memory = state[..., :mD]
         history = state[..., mD : mD + self.H * self.D].reshape(B, N, self.H, self.D)
-        filled = state[..., mD + self.H * self.D :] > 0.5
+        filled = state[..., mD + self.H * self.D : mD + self.H * self.D + self.H] > 0.5
         return memory, history, filled
 
     def forward(self, x, state, reset, active):
@@ -154,7 +170,11 @@ class MemoryTransformerCore(Core):
         else:
             # An environment with no active agent left would mask every key; its outputs are unused.
             pool_blocked = (~active & active.any(2, keepdim=True))[:, :, None, :, None]  # (T, B, 1, N, 1)
-            if memory_loop.usable(self, x):  # keys and values computed in the loop's C code
+            if self.authors:
+                kv = self.block.keys_values(tokens)
+                started = state[..., -1] > 0.5
+                y, memory, started = self._authors_loop(memory, started, kv, tokens, blocked, reset, active)
+            elif memory_loop.usable(self, x):  # keys and values computed in the loop's C code
                 masks = blocked[..., 0], pool_blocked[:, :, 0, :, 0]
                 y, memory = memory_loop.fused_loop(self, memory, tokens, *masks, reset, active)
             else:
@@ -162,7 +182,10 @@ class MemoryTransformerCore(Core):
                 current = tokens[:, :, :, -1]  # (T, B, N, D)
                 y, memory = self._loop(memory, kv, current, blocked, pool_blocked, reset, active)
         parts = [memory] if self.memory else []
-        new_state = torch.cat(parts + [history[T].reshape(B, N, H * D), filled[T].float()], -1)
+        parts += [history[T].reshape(B, N, H * D), filled[T].float()]
+        if self.authors:
+            parts.append(started[..., None].float())
+        new_state = torch.cat(parts, -1)
         untouched = ~(active.any(0) | reset.any(0))  # (B, N): the state stays exactly as it was
         return y, torch.where(untouched[..., None], state, new_state)
 
@@ -190,6 +213,40 @@ class MemoryTransformerCore(Core):
             ys.append(y_t)
             memory = torch.where(active[t, :, :, None], self.memory_head(memory_out), memory)
         return torch.stack(ys), memory
+
+    def _authors_loop(self, memory, started, kv, tokens, blocked, reset, active):
+        """``_loop`` as the authors' code steps (``variant="authors"``): a started agent's sequence is
+        ``[memory; history; current]`` with cross-attention to every agent's memory (shared cores); an
+        agent's first step reads ``[history; current]`` at positions 0..H, no pool, and its memory
+        becomes the memory head of the current token's output. Returns y, the memory, the started flags."""
+        T, B, N, L, _ = tokens.shape
+        D = self.D
+        shift = self.pos[:-1] - self.pos[1:]  # positions 1..H+1 -> 0..H
+        none_blocked = torch.zeros(B * N, 1, L, 1, dtype=torch.bool, device=tokens.device)
+        ys = []
+        for t in range(T):
+            if self.detach:
+                memory = memory.detach()
+            memory_token = memory + self.pos[0]
+            kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv[t]], 2)  # (B, N, L+1, 2D)
+            rows = torch.stack([memory_token, tokens[t, :, :, -1]], 2)  # (B, N, 2, D)
+            pool = self.block.pool_keys_values(memory) if self.shared else None
+            every_agent = torch.zeros(B, 1, N, 1, dtype=torch.bool, device=tokens.device)
+            out = self.block(rows, kv_t.reshape(B * N, L + 1, 2 * D), blocked[t].reshape(B * N, 2, L + 1, 1), pool,
+                             every_agent)  # fmt: skip
+            memory_out, y_t = self.ln_f(out).unbind(2)
+            new_memory = self.memory_head(memory_out)
+            if not bool(started.all()):
+                first = tokens[t] + shift  # (B, N, L, D)
+                kv_first = self.block.keys_values(first).reshape(B * N, L, 2 * D)
+                out_first = self.block(first[:, :, -1:], kv_first, none_blocked)  # no pool at a first step
+                y_first = self.ln_f(out_first)[:, :, 0]
+                y_t = torch.where(started[..., None], y_t, y_first)
+                new_memory = torch.where(started[..., None], new_memory, self.memory_head(y_first))
+            ys.append(y_t)
+            memory = torch.where(active[t, :, :, None], new_memory, memory)
+            started = started | active[t]
+        return torch.stack(ys), memory, started
 
     def _histories(self, x, history0, filled0, reset, active):
         """Each step's history window, as the step-by-step queue would hold it.

@@ -1,0 +1,124 @@
+"""``srmt import-authors``: the authors' weights in our network (the authors variant) give the action logits
+their own inference computed. The recordings (tests/data/authors/*.npz, from
+benchmarks/authors/record_logits.py run in their stack on checkpoints of their trainer after 262,144
+agent-steps) hold their preprocessed observations, the agents' activity, their logits and their weights."""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import assert_refused, srmt
+
+from srmt.authors_import import authors_model_config, import_authors
+from srmt.checkpoint import load_checkpoint
+from srmt.training import policy_from_checkpoint
+
+DATA = Path(__file__).parent / "data" / "authors"
+CORES = ("srmt", "rmt", "empty")
+
+
+def their_run(tmp_path: Path, core: str) -> tuple[Path, np.lib.npyio.NpzFile]:
+    """Their run folder as their trainer leaves it: config.json and checkpoint_p0/*.pth (a torch pickle
+    holding numpy scalars, as sample-factory writes it)."""
+    record = np.load(DATA / f"{core}-262k.npz")
+    run = tmp_path / f"authors-{core}"
+    (run / "checkpoint_p0").mkdir(parents=True)
+    (run / "config.json").write_text(str(record["config"]))
+    weights = OrderedDict((k.removeprefix("weights/"), torch.from_numpy(record[k])) for k in record.files
+                          if k.startswith("weights/"))  # fmt: skip
+    path = run / "checkpoint_p0" / "checkpoint_000000016_262144.pth"
+    torch.save({"model": weights, "env_steps": 262144, "train_step": 16, "best_performance": np.float64(0.0)}, path)
+    return path, record
+
+
+def our_logits(policy, record, episode: int, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    obs = torch.from_numpy(record[f"episode{episode}/obs"])  # (T, N, C, S, S)
+    active = torch.from_numpy(record[f"episode{episode}/active"])  # (T, N)
+    T, N = active.shape
+    state = policy.initial_state(1, N)
+    logits = []
+    with torch.no_grad():
+        for t in range(steps or T):
+            y, state = policy.core(policy.encoder(obs[t][None]), state, torch.zeros(1, N, dtype=torch.bool),
+                                   active[t][None])  # fmt: skip
+            logits.append(policy.actor(y)[0])
+    return torch.stack(logits).numpy(), active[: steps or T].numpy()
+
+
+@pytest.mark.parametrize("core", CORES)
+def test_their_weights_give_their_logits_step_by_step_with_memory_carried(tmp_path, core):
+    checkpoint, record = their_run(tmp_path, core)
+    out = import_authors(checkpoint, tmp_path / f"{core}.pt")
+    policy, cfg = policy_from_checkpoint(load_checkpoint(out))
+    assert cfg.model.core == core and cfg.reward == "sparse" and cfg.task == "bottleneck"
+    assert (cfg.model.variant == "authors") == (core != "empty")
+    episodes = sum(1 for k in record.files if k.endswith("/logits"))
+    assert episodes == 3
+    for e in range(episodes):
+        ours, active = our_logits(policy, record, e)
+        theirs = record[f"episode{e}/logits"]
+        assert ours.shape == theirs.shape and ours.shape[0] == 48
+        np.testing.assert_allclose(ours[active], theirs[active], atol=1e-5, rtol=0)
+
+
+def test_our_paper_reference_mode_is_not_their_model(tmp_path):
+    """The causal, detached, no-reset reference mode without the authors variant's GPT-2 block and first
+    step: off by far more than rounding from the first step on (so the logits test can fail)."""
+    checkpoint, record = their_run(tmp_path, "srmt")
+    policy, _ = policy_from_checkpoint(load_checkpoint(import_authors(checkpoint, tmp_path / "srmt.pt")))
+    paper = replace(policy.cfg, variant="paper")
+    from srmt.models.policy import ActorCritic
+
+    other = ActorCritic(paper)
+    state = {k: v for k, v in policy.state_dict().items()}
+    state["core.block.ln_memory.weight"], state["core.block.ln_memory.bias"] = torch.ones(16), torch.zeros(16)
+    other.load_state_dict(state)
+    ours, _ = our_logits(other.eval(), record, 0, steps=4)
+    assert np.abs(ours - record["episode0/logits"][:4]).max() > 1e-2
+
+
+def test_model_config_of_their_settings():
+    settings = json.loads(str(np.load(DATA / "srmt-262k.npz")["config"]))
+    model = authors_model_config(settings)
+    assert (model.hidden, model.heads, model.history, model.encoder_filters, model.obs_radius) == (16, 4, 8, 8, 2)
+    assert (model.attn_mask, model.memory_grad, model.reset_memory) == ("causal", "detach", False)
+    assert model.relu_skip and model.variant == "authors"
+    assert authors_model_config({**settings, "use_global_memory": False}).core == "rmt"
+    with pytest.raises(ValueError, match="only their srmt, rmt and empty models are mapped"):
+        authors_model_config({**settings, "attn_core": False, "use_rnn": True})
+
+
+def test_the_cli_converts_and_refuses_what_is_not_theirs(tmp_path):
+    checkpoint, _ = their_run(tmp_path, "rmt")
+    done = srmt("import-authors", str(checkpoint), "--out", str(tmp_path / "rmt.pt"), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert load_checkpoint(tmp_path / "rmt.pt")["agent_steps"] == 262144
+    junk = tmp_path / "junk.pth"
+    junk.write_bytes(b"not a checkpoint")
+    assert_refused(["import-authors", str(junk), "--config", str(checkpoint.parent.parent / "config.json"), "--out",
+                    str(tmp_path / "x.pt")], "checkpoint: cannot read", tmp_path)  # fmt: skip
+    assert_refused(["import-authors", str(tmp_path / "missing.pth"), "--out", str(tmp_path / "x.pt")],
+                   "checkpoint: ", tmp_path)  # fmt: skip
+    ours = tmp_path / "ours"
+    ours.mkdir()
+    torch.save({"format": "srmt"}, ours / "x.pth")
+    assert_refused(["import-authors", str(ours / "x.pth"), "--config", str(checkpoint.parent.parent / "config.json"),
+                    "--out", str(tmp_path / "y.pt")], "has no 'model' weights", tmp_path)  # fmt: skip
+
+
+def test_the_authors_variant_is_only_what_their_code_runs():
+    from srmt.models.config import ModelConfig
+    from srmt.models.policy import ActorCritic
+
+    with pytest.raises(ValueError, match="variant: authors is the srmt and rmt cores with attn_mask causal"):
+        ActorCritic(ModelConfig(core="srmt", variant="authors"))  # full mask, resets: not theirs
+    with pytest.raises(ValueError, match="variant: authors is the srmt and rmt cores"):
+        ActorCritic(ModelConfig(core="attention", variant="authors", attn_mask="causal", reset_memory=False))
+    with pytest.raises(ValueError, match="variant: unknown value 'gpt'; valid: paper, authors"):
+        ActorCritic(ModelConfig(core="rmt", variant="gpt"))
