@@ -60,7 +60,8 @@ def read_authors_checkpoint(path: str | Path, config: str | Path | None = None) 
 
 def authors_model_config(settings: dict) -> ModelConfig:
     """Our network for their run's settings: srmt (attention core, memory, shared memory), rmt (no shared
-    memory) or empty (no core), at their sizes, in the authors variant."""
+    memory) or empty (no core), at their sizes, in the authors variant, seeing their observation
+    (``authors``: the path of Follower's planner without costs, as their preprocessing has it)."""
     encoder, core = settings.get("encoder", {}), settings.get("core", {})
     if encoder.get("activation_func", "ReLU") != "ReLU":
         raise ValueError(f"config: their encoder's activation {encoder['activation_func']} is not mapped (ReLU is)")
@@ -76,7 +77,7 @@ def authors_model_config(settings: dict) -> ModelConfig:
     projected = bool(encoder.get("extra_fc_layers", 0))
     hidden = core.get("core_hidden_size", 512) if name != "empty" else encoder.get("hidden_size", 128)
     base = model_size("bottleneck")
-    model = replace(base, core=name, obs_radius=radius, obs_channels=3, encoder_filters=filters,
+    model = replace(base, core=name, observation="authors", obs_radius=radius, obs_channels=3, encoder_filters=filters,
                     encoder_blocks=encoder.get("num_res_blocks", 1), projection=projected, relu_skip=True,
                     hidden=hidden if projected else filters * (2 * radius + 1) ** 2)  # fmt: skip
     if name == "empty":

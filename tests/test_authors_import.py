@@ -57,7 +57,7 @@ def test_their_weights_give_their_logits_step_by_step_with_memory_carried(tmp_pa
     out = import_authors(checkpoint, tmp_path / f"{core}.pt")
     policy, cfg = policy_from_checkpoint(load_checkpoint(out))
     assert cfg.model.core == core and cfg.reward == "sparse" and cfg.task == "bottleneck"
-    assert (cfg.model.variant == "authors") == (core != "empty")
+    assert (cfg.model.variant == "authors") == (core != "empty") and cfg.model.observation == "authors"
     episodes = sum(1 for k in record.files if k.endswith("/logits"))
     assert episodes == 3
     for e in range(episodes):
@@ -65,6 +65,26 @@ def test_their_weights_give_their_logits_step_by_step_with_memory_carried(tmp_pa
         theirs = record[f"episode{e}/logits"]
         assert ours.shape == theirs.shape and ours.shape[0] == 48
         np.testing.assert_allclose(ours[active], theirs[active], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("observation, differing", [("authors", 0), ("srmt", 13)])
+def test_our_engine_replays_their_episodes_with_their_observations(observation, differing):
+    """Their recorded actions replayed on our engine from the same instances (test seed = their seed): the
+    ``authors`` observation equals theirs at every step; ``srmt``'s BFS paths break ties otherwise."""
+    from srmt.envs.grid import GridEnv
+    from srmt.tasks import ENGINE_SETTINGS, Case, case_layout
+
+    record = np.load(DATA / "srmt-262k.npz")
+    steps = 0
+    for e, length in enumerate((3, 5, 20)):  # record_logits.py's default maps, seeds 0, 1, 2
+        env = GridEnv([case_layout(Case(length, e, 2 * length + 100))], auto_reset=False, observation=observation,
+                      **ENGINE_SETTINGS)  # fmt: skip
+        obs, _ = env.reset()
+        theirs, actions = record[f"episode{e}/obs"], record[f"episode{e}/actions"]
+        for t in range(len(actions)):
+            steps += int(not np.array_equal(obs[0].numpy(), theirs[t]))
+            obs, *_ = env.step(torch.from_numpy(actions[t])[None])
+    assert steps == differing
 
 
 def test_our_paper_reference_mode_is_not_their_model(tmp_path):

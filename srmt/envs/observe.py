@@ -170,6 +170,23 @@ OBSERVATIONS["srmt"] = srmt_observation
 NEEDS_PATHS = {"srmt"}
 
 
+def planner_path_marker(env) -> torch.Tensor:
+    """(B, N, S*S): 1 on the cells of each agent's path from Follower's planner (``env.planner``) inside its
+    window, from its own cell until the path first leaves the engine's window."""
+    B, N, r = env.B, env.N, env.r
+    S, W = 2 * r + 1, env.W
+    planner = env.planner
+    path, valid = (
+        planner.path.to(env.device),
+        torch.arange(planner.L, device=env.device) < planner.path_len.to(env.device)[..., None],
+    )  # (B, N, L)
+    dr = path // W - (env.pos // W)[..., None] + r
+    dc = path % W - (env.pos % W)[..., None] + r
+    inside = valid & (dr >= 0) & (dr < S) & (dc >= 0) & (dc < S)
+    slot = torch.where(inside, dr * S + dc, S * S)  # S*S: a dump slot, cut off below
+    return torch.zeros(B, N, S * S + 1, device=env.device).scatter_(2, slot, 1.0)[..., : S * S]
+
+
 def follower_observation(env, radius: int | None) -> torch.Tensor:
     """Follower's observation (``planner.py``), two channels of radius ``radius`` (None: the engine's):
 
@@ -179,21 +196,23 @@ def follower_observation(env, radius: int | None) -> torch.Tensor:
     """
     B, N, r = env.B, env.N, env.r
     S = 2 * r + 1
-    planner = env.planner
-    W = env.W
-    path, valid = (
-        planner.path.to(env.device),
-        torch.arange(planner.L, device=env.device) < planner.path_len.to(env.device)[..., None],
-    )  # (B, N, L)
-    dr = path // W - (env.pos // W)[..., None] + r
-    dc = path % W - (env.pos % W)[..., None] + r
-    inside = valid & (dr >= 0) & (dr < S) & (dc >= 0) & (dc < S)
-    slot = torch.where(inside, dr * S + dc, S * S)  # S*S: a dump slot, cut off below
-    marks = torch.zeros(B, N, S * S + 1, device=env.device).scatter_(2, slot, 1.0)[..., : S * S]
-    obs = torch.stack([marks - gather_windows(env, 0, env.pos), gather_windows(env, 1, env.pos)], 2)
+    obs = torch.stack([planner_path_marker(env) - gather_windows(env, 0, env.pos), gather_windows(env, 1, env.pos)], 2)
     obs = obs.view(B, N, 2, S, S)
     k = r - (r if radius is None else radius)
     return obs[..., k : S - k, k : S - k].contiguous()
+
+
+def authors_observation(env) -> torch.Tensor:
+    """The authors' code's observation (their preprocessing, ``use_static_cost`` and ``use_dynamic_cost``
+    false): ``srmt``'s three channels, the path being the one of Follower's planner without costs. Among
+    equally short paths it breaks ties as that planner does, where ``srmt``'s BFS fields break them their
+    own way (their recorded observations differ from ``srmt``'s on 13 of 144 steps, from this one on none:
+    tests/test_authors_import.py)."""
+    S = 2 * env.r + 1
+    obs = torch.stack(
+        [planner_path_marker(env) - gather_windows(env, 0, env.pos), gather_windows(env, 1, env.pos),
+         other_goals_marker(env)], 2)  # fmt: skip
+    return obs.view(env.B, env.N, 3, S, S)
 
 
 # Observations that show Follower's planner paths: name -> the planner's settings (``FollowerPlanner``),
@@ -202,10 +221,13 @@ PLANNED = {
     "follower": dict(static_cost=True, dynamic_cost=True),
     "follower-r5": dict(static_cost=True, dynamic_cost=True),
     "follower-plain": dict(static_cost=False, dynamic_cost=False),
+    "authors": dict(static_cost=False, dynamic_cost=False),
 }
-PLANNED_RADIUS = {"follower": 3, "follower-r5": None, "follower-plain": 3}
-for _name, _radius in PLANNED_RADIUS.items():
+FOLLOWER_RADIUS = {"follower": 3, "follower-r5": None, "follower-plain": 3}  # Follower's, for lifelong goals
+PLANNED_RADIUS = {**FOLLOWER_RADIUS, "authors": None}
+for _name, _radius in FOLLOWER_RADIUS.items():
     OBSERVATIONS[_name] = functools.partial(follower_observation, radius=_radius)
+OBSERVATIONS["authors"] = authors_observation
 
 
 def observation_radius(observation: str, engine_radius: int) -> int:
@@ -215,4 +237,4 @@ def observation_radius(observation: str, engine_radius: int) -> int:
 
 
 def observation_channels(observation: str) -> int:
-    return 2 if observation in PLANNED else 3
+    return 2 if observation in FOLLOWER_RADIUS else 3

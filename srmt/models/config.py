@@ -12,7 +12,8 @@ class ModelConfig:
     observation: str = "srmt"
     """what the network sees: srmt (shortest path, agents, others' goals; 3 channels) | follower (Follower's
     planner path, agents; 2 channels, radius 3) | follower-r5 (the same at the engine's radius) |
-    follower-plain (its planner without congestion costs, radius 3); the follower ones on lifelong tasks"""
+    follower-plain (its planner without congestion costs, radius 3); the follower ones on lifelong tasks |
+    authors (srmt's channels with the path of that cost-free planner: the authors' code's observation)"""
     obs_channels: int = 3
     obs_radius: int = 2
     """observation window is (2r+1)^2"""

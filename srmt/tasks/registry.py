@@ -87,13 +87,13 @@ def task_radius(task: str, observation: str = "srmt") -> int:
 
 def check_observation(task: str, model) -> None:
     """One-line errors where a network (``ModelConfig``) cannot see a task's observation."""
-    from ..envs.observe import OBSERVATIONS, PLANNED, observation_channels
+    from ..envs.observe import FOLLOWER_RADIUS, OBSERVATIONS, observation_channels
 
     obs = model.observation
     if obs not in OBSERVATIONS or obs == "pogema":
         valid = [name for name in OBSERVATIONS if name != "pogema"]
         raise ValueError(f"observation: unknown value {obs!r}; valid: {', '.join(valid)}")
-    if obs in PLANNED and not get_task(task).planned_observation:
+    if obs in FOLLOWER_RADIUS and not get_task(task).planned_observation:
         raise ValueError(f"observation: {obs} (Follower's planner) is for the lifelong tasks, not {task}")
     radius = task_radius(task, obs)
     if model.obs_radius != radius:
@@ -115,7 +115,9 @@ def check_policy_fits(trained_task: str, obs_radius: int, tasks: Sequence[str], 
 
     def fits(task: str) -> bool:
         same = engine_settings(task) == engine_settings(trained_task)
-        seen = observation == "srmt" or get_task(task).planned_observation
+        from ..envs.observe import FOLLOWER_RADIUS
+
+        seen = observation not in FOLLOWER_RADIUS or get_task(task).planned_observation
         return same and seen and task_radius(task, observation) == obs_radius
 
     for task in sorted(set(tasks)):

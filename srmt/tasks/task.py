@@ -40,7 +40,7 @@ class Task:
 
     @property
     def planned_observation(self) -> bool:
-        """Whether Follower's planner observations (``envs/observe.py``'s PLANNED) apply: they are built
+        """Whether Follower's observations (``envs/observe.py``'s FOLLOWER_RADIUS) apply: they are built
         for lifelong goals."""
         return self.lifelong
 
