@@ -1,0 +1,101 @@
+"""How much of PIBT's decision one agent's view holds: the ceiling of imitating it step by step.
+
+PIBT drives rounds of the imitation preset's training (16 training mazes x 64 agents, 128 steps, fresh
+starts); every active agent-step not on its goal is labelled with PIBT's action. Printed:
+- what the labels are: moves that shorten the agent's distance to its goal, stays, moves away;
+- how often the first shortest-path step (the cell order stay, up, down, left, right) is PIBT's action;
+- the held-out accuracy of a feed-forward classifier (the Empty core at the lifelong size) trained on
+  the labels for several epochs: what one step's observation can predict, for an observation.
+
+    python benchmarks/pibt_labels.py [--observation follower-plain] [--rounds 5] [--epochs 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from srmt.config import preset
+from srmt.envs.observe import observation_channels
+from srmt.models.config import MODEL_SIZES
+from srmt.models.policy import ActorCritic
+from srmt.scripted import PIBT
+from srmt.tasks import make_train_env, task_radius
+
+
+def labelled_rounds(cfg, rounds: int) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+    env = make_train_env(cfg)
+    W = env.W
+    steps = (0, -W, W, -1, 1)
+    xs, ys = [], []
+    counts = dict(labels=0, closer=0, stay=0, away=0, first_shortest_step=0)
+    for r in range(rounds):
+        obs, _ = env.reset(seed=1000 + r)
+        expert = PIBT(env, torch.arange(env.B) + 100 * r)
+        for _ in range(cfg.rollout):
+            label = expert.actions()
+            pos, goal, active = env.pos.numpy(), env.goal.numpy(), env.active.numpy()
+            b, n = np.nonzero(active & (pos != goal))
+            fields = expert.distances.get(b, goal[b, n])
+            for e, i, field in zip(b, n, fields):
+                here, a = field[pos[e, i]], int(label[e, i])
+                first = next(m for m in range(1, 5) if field[pos[e, i] + steps[m]] == here - 1)
+                counts["labels"] += 1
+                counts["first_shortest_step"] += a == first
+                after = field[pos[e, i] + steps[a]]
+                counts["closer" if after < here else "stay" if a == 0 else "away"] += 1
+            keep = torch.from_numpy(active & (pos != goal))
+            xs.append(obs[keep].clone())
+            ys.append(label[keep].clone())
+            obs, *_ = env.step(label)
+    total = counts.pop("labels")
+    return torch.cat(xs), torch.cat(ys), {k: v / total for k, v in counts.items()} | {"labels": total}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--observation", default="follower-plain")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--epochs", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    obs_name = args.observation
+    radius = task_radius("lifelong-mazes", obs_name)
+    model = replace(MODEL_SIZES["lifelong"], core="empty", observation=obs_name,
+                    obs_channels=observation_channels(obs_name), obs_radius=radius)  # fmt: skip
+    cfg = replace(preset("imitation-lifelong-mazes"), model=model)
+    start = time.time()
+    x, y, shares = labelled_rounds(cfg, args.rounds)
+    print(f"{shares.pop('labels'):,} labels in {time.time() - start:.0f} s: "
+          + ", ".join(f"{k} {v:.3f}" for k, v in shares.items()))  # fmt: skip
+    held = len(y) // 5  # the last round's share: held out
+    policy = ActorCritic(model)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+
+    def logits(batch: torch.Tensor) -> torch.Tensor:
+        return policy.actor(policy.encoder(batch[None]))[0]
+
+    def accuracy(xs: torch.Tensor, ys: torch.Tensor) -> float:
+        with torch.no_grad():
+            guess = torch.cat([logits(xs[i : i + 8192]).argmax(-1) for i in range(0, len(ys), 8192)])
+        return float((guess == ys).float().mean())
+
+    for epoch in range(args.epochs):
+        for idx in torch.randperm(len(y) - held).split(1024):
+            loss = F.cross_entropy(logits(x[idx]), y[idx])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        print(f"epoch {epoch}: train accuracy {accuracy(x[:50_000], y[:50_000]):.3f}, "
+              f"held-out {accuracy(x[-held:], y[-held:]):.3f}", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
