@@ -5,7 +5,7 @@ checkpoint's weights (the position table cut to the positions used). Run it from
 their virtual environment (``setup.sh``):
 
     cd $AUTHORS/srmt && $AUTHORS/venv/bin/python /path/to/benchmarks/authors/record_logits.py \\
-        RUN_DIR CHECKPOINT.pth OUT.npz [--maps bottlenecks9-v_corr-3_len,bottlenecks9-v_corr-5_len,bottlenecks9-v_corr-20_len]
+        RUN_DIR CHECKPOINT.pth OUT.npz [--maps NAME,NAME,...] [--seed 0]
 
 RUN_DIR is their run folder (its ``config.json``). Only their code computes; this script stores arrays.
 """
@@ -33,13 +33,12 @@ def main() -> None:
     parser.add_argument("run_dir")
     parser.add_argument("checkpoint")
     parser.add_argument("out")
-    parser.add_argument("--maps", default="bottlenecks9-v_corr-3_len,bottlenecks9-v_corr-5_len,bottlenecks9-v_corr-20_len")
+    parser.add_argument("--maps", default=",".join(f"bottlenecks9-v_corr-{n}_len" for n in (3, 5, 20)))
     parser.add_argument("--seed", type=int, default=0, help="the first episode's seed; the next ones count up")
     parser.add_argument("--steps", type=int, default=48, help="steps recorded per episode")
     args = parser.parse_args()
 
-    cfg = AttnCoreMemInferenceConfig(path_to_weights=args.run_dir, custom_path_to_weights=args.checkpoint,
-                                     device="cpu")
+    cfg = AttnCoreMemInferenceConfig(path_to_weights=args.run_dir, custom_path_to_weights=args.checkpoint, device="cpu")
     algo = AttnCoreMemInference(cfg)
     record = {}
     for e, name in enumerate(args.maps.split(",")):
