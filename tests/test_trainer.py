@@ -122,12 +122,12 @@ def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
     original = trainer.learner._optimise
     calls = {"n": 0}
 
-    def poisoned(*args):
+    def poisoned(*args, **kwargs):
         calls["n"] += 1
         if calls["n"] == 4:
             with torch.no_grad():
                 trainer.policy.critic.weight.fill_(float("nan"))
-        return original(*args)
+        return original(*args, **kwargs)
 
     trainer.learner._optimise = poisoned
     with pytest.raises(TrainingError, match=r"non-finite at update 4; .*ckpt_000000000002\.pt"):

@@ -123,7 +123,7 @@ def check_policy_fits(trained_task: str, obs_radius: int, tasks: Sequence[str], 
     for task in sorted(set(tasks)):
         if not fits(task):
             s = engine_settings(task)
-            good = [name for name, ms in MAP_SETS.items() if fits(ms.task)]
+            good = [name for name, ms in MAP_SETS.items() if all(fits(t) for t in ms.case_tasks())]
             seen = f"the {observation} observation at radius" if observation != "srmt" else "observation radius"
             raise ValueError(
                 f"{what}: trained on {trained_task} with {seen} {obs_radius}, it cannot play {task} "
@@ -147,8 +147,12 @@ class MapSet:
     def episode_steps(self, length: int, agents: int = 2, task: str | None = None) -> int:
         return self.episode_limit or get_task(task or self.task).episode_steps(length, agents)
 
+    def case_tasks(self) -> list[str]:
+        """The tasks of its cases: one per unseen geometry's family, else the set's task."""
+        return [f"shapes-{f}" for f in self.families] or [self.task]
+
     def cases(self) -> list[Case]:
-        tasks = [f"shapes-{f}" for f in self.families] or [self.task]
+        tasks = self.case_tasks()
         return [Case(L, s, self.episode_steps(L, n, t), n, t) for t in tasks for n in self.agents for L in self.lengths
                 for s in self.seeds]  # fmt: skip
 
