@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Parks a run of the authors' trainer in the repository, so that train.sh continues it on another machine:
+# its config.json and newest checkpoint (about 1 MB) into docs/results/authors/inflight/NAME (commit that).
+#   bash benchmarks/authors/park.sh authors-sparse-srmt-s1 [DIR]
+set -euo pipefail
+NAME=$1; DIR=${2:-$HOME/srmt-authors}
+HERE=$(cd "$(dirname "$0")" && pwd)
+RUN="$DIR/train_dir/$NAME"
+NEWEST=$(ls "$RUN/checkpoint_p0/"checkpoint_*.pth 2>/dev/null | sort | tail -1)
+[ -n "$NEWEST" ] || { echo "park.sh: no checkpoint in $RUN/checkpoint_p0" >&2; exit 2; }
+OUT="$HERE/../../docs/results/authors/inflight/$NAME"
+rm -rf "$OUT.tmp" && mkdir -p "$OUT.tmp/checkpoint_p0"
+cp "$RUN/config.json" "$OUT.tmp/" && cp "$NEWEST" "$OUT.tmp/checkpoint_p0/"
+rm -rf "$OUT" && mv "$OUT.tmp" "$OUT"
+echo "parked $(basename "$NEWEST") in $OUT"
