@@ -3,7 +3,8 @@
 Their ``Experiment`` model has no ``device`` field, so ``--device=cpu`` on their command line is dropped
 before sample-factory parses its own config, which then defaults to the GPU. This wrapper adds
 ``--device=cpu`` to the arguments sample-factory parses and then calls their ``main()`` with the command
-line it was given. Their transformer core also puts its position ids on ``'cuda'`` by name at every
+line it was given (with ``--restart_behavior=resume`` passed on the same way, see ``_RESUME``). Their
+transformer core also puts its position ids on ``'cuda'`` by name at every
 forward pass (``srmt/model.py``, ``TransformerCore.forward``), which stops the inference worker at its
 first batch on a machine without CUDA; where CUDA is missing, this wrapper makes ``Tensor.to`` read a
 CUDA device as the CPU, in this process and in the workers sample-factory starts (they import this
@@ -25,8 +26,15 @@ import srmt.training_utils as training_utils  # noqa: E402  (theirs, not this pr
 _parse_full_cfg = training_utils.parse_full_cfg
 
 
+# Their train.py gives sample-factory every setting as a parser default and only --env as an argument, so on
+# --restart_behavior=resume the run's saved config.json overrides all of them, restart_behavior included,
+# which the first start saved as "overwrite": sample-factory then deletes the run folder and starts over.
+# A resume is therefore passed on as an argument too (arguments override the saved config).
+_RESUME = [a for a in sys.argv[1:] if a == "--restart_behavior=resume"]
+
+
 def _on_cpu(parser, argv=None):
-    return _parse_full_cfg(parser, argv=[*(argv or []), "--device=cpu"])
+    return _parse_full_cfg(parser, argv=[*(argv or []), "--device=cpu", *_RESUME])
 
 
 training_utils.parse_full_cfg = _on_cpu
