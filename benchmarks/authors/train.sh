@@ -20,6 +20,7 @@ NAME=authors-sparse-$CORE-s$SEED
 PARKED="$HERE/../../docs/results/authors/inflight/$NAME"
 if [ -d "$PARKED" ] && ! ls "$DIR/train_dir/$NAME/checkpoint_p0/"checkpoint_*.pth >/dev/null 2>&1; then
     mkdir -p "$DIR/train_dir" && cp -r "$PARKED" "$DIR/train_dir/$NAME"
+    gunzip "$DIR/train_dir/$NAME/checkpoint_p0/"*.pth.gz
 fi
 RESTART=overwrite
 if ls "$DIR/train_dir/$NAME/checkpoint_p0/"checkpoint_*.pth >/dev/null 2>&1; then RESTART=resume; fi
