@@ -76,7 +76,7 @@ def run_episodes(env: GridEnv, act: ActFn, state: torch.Tensor, progress=None) -
         actions, state = act(obs, state, episodes.reset, episodes.active, step)
         obs, reward, _, _, info = env.step(actions)
         step += 1
-        before = int(episodes.recorded.sum())
+        before = int(episodes.recorded.sum()) if progress is not None else 0
         episodes.after_step(reward, info)
         if progress is not None:
             progress.update(int(episodes.recorded.sum()) - before)
