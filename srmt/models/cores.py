@@ -86,7 +86,7 @@ class MemoryTransformerCore(Core):
     gains a last slot, whether the agent has taken its first step; at that first step the sequence is
     ``[e_{t-H} .. e_t]`` at positions 0..H with no pool, and the memory head reads the current token's
     output. Their history starts as H zero vectors that attention reads (every slot filled), and the
-    pool holds every agent's memory. It runs the step-by-step loop (``_loop``), not the fused C loop.
+    pool holds every agent's memory. It runs its own step-by-step loop (``_authors_loop``), not the fused C loop.
 
     Only the memory is recurrent. An unroll over T steps therefore builds every step's history from
     the inputs at once, and computes the keys and values of all history and current tokens in one
@@ -173,7 +173,7 @@ class MemoryTransformerCore(Core):
             if self.authors:
                 kv = self.block.keys_values(tokens)
                 started = state[..., -1] > 0.5
-                y, memory, started = self._authors_loop(memory, started, kv, tokens, blocked, reset, active)
+                y, memory, started = self._authors_loop(memory, started, kv, tokens, blocked, active)
             elif memory_loop.usable(self, x):  # keys and values computed in the loop's C code
                 masks = blocked[..., 0], pool_blocked[:, :, 0, :, 0]
                 y, memory = memory_loop.fused_loop(self, memory, tokens, *masks, reset, active)
@@ -214,7 +214,7 @@ class MemoryTransformerCore(Core):
             memory = torch.where(active[t, :, :, None], self.memory_head(memory_out), memory)
         return torch.stack(ys), memory
 
-    def _authors_loop(self, memory, started, kv, tokens, blocked, reset, active):
+    def _authors_loop(self, memory, started, kv, tokens, blocked, active):
         """``_loop`` as the authors' code steps (``variant="authors"``): a started agent's sequence is
         ``[memory; history; current]`` with cross-attention to every agent's memory (shared cores); an
         agent's first step reads ``[history; current]`` at positions 0..H, no pool, and its memory
@@ -223,6 +223,7 @@ class MemoryTransformerCore(Core):
         D = self.D
         shift = self.pos[:-1] - self.pos[1:]  # positions 1..H+1 -> 0..H
         none_blocked = torch.zeros(B * N, 1, L, 1, dtype=torch.bool, device=tokens.device)
+        every_agent = torch.zeros(B, 1, N, 1, dtype=torch.bool, device=tokens.device)  # the pool: no agent left out
         ys = []
         for t in range(T):
             if self.detach:
@@ -231,7 +232,6 @@ class MemoryTransformerCore(Core):
             kv_t = torch.cat([self.block.keys_values(memory_token)[:, :, None], kv[t]], 2)  # (B, N, L+1, 2D)
             rows = torch.stack([memory_token, tokens[t, :, :, -1]], 2)  # (B, N, 2, D)
             pool = self.block.pool_keys_values(memory) if self.shared else None
-            every_agent = torch.zeros(B, 1, N, 1, dtype=torch.bool, device=tokens.device)
             out = self.block(rows, kv_t.reshape(B * N, L + 1, 2 * D), blocked[t].reshape(B * N, 2, L + 1, 1), pool,
                              every_agent)  # fmt: skip
             memory_out, y_t = self.ln_f(out).unbind(2)
