@@ -23,6 +23,6 @@ for name in "${ORDER[@]}"; do
     # shellcheck disable=SC2086
     $SRMT train --preset follower-lite --seed 1 --threads 1 ${FLAGS[$name]} --out "$run" --force
   fi
-  $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "FollowerLite-ours-$name" \
+  $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "FollowerLite-ours-$name" --threads 1 \
     --out "$OUT/plateau-train-$name.json.gz"
 done

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Parks a run of the authors' trainer in the repository, so that train.sh continues it on another machine:
 # its config.json and newest checkpoint, gzipped (3.3 MB -> 1.1 MB: the Adam moments of their 16,384-row
-# position table are mostly zeros), into docs/results/authors/inflight/NAME (commit that).
+# position table are mostly zeros), into docs/results/authors/inflight/NAME, and its learning curve so far
+# into docs/results/authors/curves/NAME.csv (commit both).
 #   bash benchmarks/authors/park.sh authors-sparse-srmt-s1 [DIR]
 set -euo pipefail
 NAME=$1; DIR=${2:-$HOME/srmt-authors}
@@ -14,3 +15,4 @@ rm -rf "$OUT.tmp" && mkdir -p "$OUT.tmp/checkpoint_p0"
 cp "$RUN/config.json" "$OUT.tmp/" && gzip -c "$NEWEST" > "$OUT.tmp/checkpoint_p0/$(basename "$NEWEST").gz"
 rm -rf "$OUT" && mv "$OUT.tmp" "$OUT"
 echo "parked $(basename "$NEWEST") in $OUT"
+python3 "$HERE/curve.py" "$RUN" "$HERE/../../docs/results/authors/curves/$NAME.csv"
