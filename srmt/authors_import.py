@@ -27,7 +27,7 @@ import torch
 
 from .config import TrainConfig, preset
 from .follower_lite import WEIGHT_NAMES
-from .models.config import ModelConfig, model_size
+from .models.config import ModelConfig, authors_model
 
 BLOCK = "core.core_transformer."
 
@@ -76,14 +76,12 @@ def authors_model_config(settings: dict) -> ModelConfig:
     filters = encoder.get("num_filters", 64)
     projected = bool(encoder.get("extra_fc_layers", 0))
     hidden = core.get("core_hidden_size", 512) if name != "empty" else encoder.get("hidden_size", 128)
-    base = model_size("bottleneck")
-    model = replace(base, core=name, observation="authors", obs_radius=radius, obs_channels=3, encoder_filters=filters,
-                    encoder_blocks=encoder.get("num_res_blocks", 1), projection=projected, relu_skip=True,
-                    hidden=hidden if projected else filters * (2 * radius + 1) ** 2)  # fmt: skip
+    model = authors_model(name, obs_radius=radius, encoder_filters=filters,
+                       encoder_blocks=encoder.get("num_res_blocks", 1), projection=projected,
+                       hidden=hidden if projected else filters * (2 * radius + 1) ** 2)  # fmt: skip
     if name == "empty":
         return model
-    return replace(model, heads=core.get("num_attention_heads", 8), history=settings.get("rollout", 8),
-                   attn_mask="causal", memory_grad="detach", reset_memory=False, variant="authors")  # fmt: skip
+    return replace(model, heads=core.get("num_attention_heads", 8), history=settings.get("rollout", 8))
 
 
 def authors_state_dict(theirs: dict[str, torch.Tensor], model: ModelConfig) -> dict[str, torch.Tensor]:

@@ -98,13 +98,13 @@ def _import_authors(args: argparse.Namespace) -> int:
 def _models(args: argparse.Namespace) -> int:
     """Parameter counts of every core at every model size (a size that is one published network: its core only)."""
     from .models import CORES, ActorCritic
-    from .models.config import FIXED_CORE_SIZES, MODEL_SIZES, model_size
+    from .models.config import MODEL_SIZES, SIZE_CORES, model_size
     from .models.policy import parameter_count
 
     print(f"{'core':<10}" + "".join(f"{size:>18}" for size in MODEL_SIZES))
     for core in CORES:
         counts = [f"{parameter_count(ActorCritic(model_size(size, core=core))):,}"
-                  if FIXED_CORE_SIZES.get(size, core) == core else "-" for size in MODEL_SIZES]  # fmt: skip
+                  if core in SIZE_CORES.get(size, (core,)) else "-" for size in MODEL_SIZES]  # fmt: skip
         print(f"{core:<10}" + "".join(f"{c:>18}" for c in counts))
     return 0
 

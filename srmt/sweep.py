@@ -33,14 +33,17 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .config import TrainConfig, preset
-from .models.config import MODEL_SIZES
+from .models.config import MODEL_SIZES, authors_model
 
-REGIMES = ("ours", "paper", "crowd", "lifelong", "follower", "imitation", "smoke")
+REGIMES = ("ours", "paper", "authors-net", "crowd", "lifelong", "follower", "imitation", "smoke")
 LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
     "instance per environment; for the transformer cores a causal mask, detached memory, no memory reset in training",
+    "authors-net": "the paper regime on the authors' network (model size authors: their GPT-2 block, first step, "
+    "zero history and pool, and their observation, as srmt import-authors maps their checkpoints): our trainer "
+    "beside theirs (benchmarks/authors); cores srmt, rmt and empty",
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
     "follower, no early stop), tested on lifelong-mazes (the 128 validation mazes, 8-64 agents)",
@@ -53,6 +56,8 @@ REGIME_DOCS = {
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
+PAPER_REGIMES = ("paper", "authors-net")  # the bottleneck-<reward>-paper presets, one fixed instance per environment
+AUTHORS_CORES = ("srmt", "rmt", "empty")  # the cores of the authors' code that srmt import-authors maps
 # pseudo-core -> (preset of a reward, smoke preset) of the algorithms that are not PPO
 BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small-{}", "mamba-smoke")}
 # The early-stopping rule, the same for every run: stop once the training-map evaluation (sampled,
@@ -137,13 +142,18 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     elif spec.regime == "crowd":
         base = preset(f"crowd-{spec.reward}")
     else:
-        base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime == "paper" else ""))
+        base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime in PAPER_REGIMES else ""))
     model = base.model if baseline else replace(base.model, core=spec.core)
+    if spec.regime == "authors-net":
+        if spec.core not in AUTHORS_CORES:
+            raise ValueError(f"cores: the authors' code has no {spec.core}; the authors-net regime trains "
+                             f"{', '.join(AUTHORS_CORES)}")  # fmt: skip
+        model = authors_model(spec.core)
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
-    if spec.regime == "paper":
+    if spec.regime in PAPER_REGIMES:
         cfg = replace(cfg, instances="fixed")
-        if spec.core in TRANSFORMER_CORES:
-            cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
+    if spec.regime == "paper" and spec.core in TRANSFORMER_CORES:
+        cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
     per_env = 5 if spec.regime == "crowd" else 2  # agents per environment (crowds: 2, 4, 6, 8 in turn)
     every = max(1, round(EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * per_env * cfg.rollout)))
     return replace(cfg, eval_every=every, stop_when_solved=STOP_WHEN_SOLVED)

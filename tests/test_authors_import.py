@@ -114,6 +114,21 @@ def test_model_config_of_their_settings():
         authors_model_config({**settings, "attn_core": False, "use_rnn": True})
 
 
+@pytest.mark.parametrize("core", CORES)
+def test_the_authors_net_regime_trains_the_network_their_weights_fill(core):
+    """Our trainer beside theirs (sweep regime authors-net): the model their checkpoints convert to, on the
+    paper regime's settings, and their cores only."""
+    from srmt.sweep import RunSpec, regime_config
+
+    settings = json.loads(str(np.load(DATA / f"{core}-262k.npz")["config"]))
+    cfg = regime_config(RunSpec("authors-net", "sparse", core, 1))
+    assert cfg.model == authors_model_config(settings)
+    paper = regime_config(RunSpec("paper", "sparse", core, 1))
+    assert replace(cfg, model=paper.model) == paper
+    with pytest.raises(ValueError, match="the authors' code has no gru"):
+        regime_config(RunSpec("authors-net", "sparse", "gru", 1))
+
+
 def test_the_cli_converts_and_refuses_what_is_not_theirs(tmp_path):
     checkpoint, _ = their_run(tmp_path, "rmt")
     done = srmt("import-authors", str(checkpoint), "--out", str(tmp_path / "rmt.pt"), cwd=tmp_path)

@@ -83,8 +83,30 @@ MODEL_SIZES = {
 }
 
 
-# Sizes that are one published network, not a width for any core: FollowerLite is Empty's.
-FIXED_CORE_SIZES = {"follower-lite": "empty"}
+# The authors' Bottleneck network (their code's ExperimentBtlnck: 8 filters, one Sample Factory block, a
+# projection to 16, a 16-wide GPT-2 core with 4 heads over 8 past steps) in the authors variant, seeing
+# their observation: what ``srmt import-authors`` maps their checkpoints onto, and the network of the
+# sweep's authors-net regime (our trainer on their network).
+MODEL_SIZES["authors"] = ModelConfig(
+    observation="authors", relu_skip=True, attn_mask="causal", memory_grad="detach", reset_memory=False,
+    variant="authors",
+)  # fmt: skip
+
+
+def authors_model(core: str, **overrides) -> ModelConfig:
+    """The authors' network (size ``authors``) with ``core``; Empty has no core, so none of the variant's
+    core settings (they stay ModelConfig's defaults)."""
+    model = replace(MODEL_SIZES["authors"], core=core, **overrides)
+    if core == "empty":
+        default = ModelConfig()
+        core_only = ("attn_mask", "memory_grad", "reset_memory", "variant")
+        model = replace(model, **{f: getattr(default, f) for f in core_only})
+    return model
+
+
+# Sizes that are some cores' only: FollowerLite is one published network (Empty's), the authors' code
+# has SRMT, RMT and Empty.
+SIZE_CORES = {"follower-lite": ("empty",), "authors": ("srmt", "rmt", "empty")}
 
 
 def policy_observation(policy) -> str:
@@ -96,4 +118,6 @@ def policy_observation(policy) -> str:
 def model_size(name: str, **overrides) -> ModelConfig:
     if name not in MODEL_SIZES:
         raise ValueError(f"model size: unknown name {name!r}; valid: {', '.join(MODEL_SIZES)}")
+    if name == "authors":
+        return authors_model(overrides.pop("core", MODEL_SIZES[name].core), **overrides)
     return replace(MODEL_SIZES[name], **overrides)
