@@ -65,14 +65,16 @@ def test_the_eager_loop_runs_where_the_fused_one_cannot(monkeypatch):
     assert not fused.usable(make_core(ModelConfig(core="srmt", dropout=0.1)).train(), x)  # dropout needs the mask
     assert fused.usable(make_core(ModelConfig(core="srmt", dropout=0.1)).eval(), x)
     assert not fused.usable(make_core(replace(ModelConfig(core="srmt"), hidden=12, heads=4)), torch.randn(1, 2, 2, 12))
+    # the lifelong width: the eager loop is faster there (memory_loop.MAX_WIDTH)
+    assert not fused.usable(make_core(ModelConfig(core="srmt", hidden=64)), torch.randn(1, 2, 2, 64))
     monkeypatch.setattr(clib, "_built", {})
     monkeypatch.setenv("SRMT_FUSED", "0")
     assert not fused.usable(core, x)
 
 
 @pytest.mark.parametrize("name", ["srmt", "rmt"])
-@pytest.mark.parametrize("width, heads", [(16, 4), (64, 4), (512, 8)])  # the presets' widths: Bottleneck, lifelong
-def test_fused_loop_at_every_width_the_presets_compile(name, width, heads, monkeypatch):
+@pytest.mark.parametrize("width, heads", [(8, 2), (16, 4), (24, 4)])  # the widths it runs (the Bottleneck's: 16)
+def test_fused_loop_at_every_width_it_runs(name, width, heads, monkeypatch):
     torch.manual_seed(0)
     core = make_core(ModelConfig(core=name, hidden=width, heads=heads))
     g = torch.Generator().manual_seed(2)
@@ -89,6 +91,7 @@ def test_fused_loop_at_every_width_the_presets_compile(name, width, heads, monke
         assert (ours[key] - want).abs().max().item() <= 5e-5 * scale, (key, width)
 
 
-def test_the_stack_guard_refuses_widths_whose_arrays_would_not_fit():
+def test_the_stack_guard_refuses_widths_whose_arrays_would_not_fit(monkeypatch):
+    monkeypatch.setattr(fused, "MAX_WIDTH", 1 << 20)  # were the C loop allowed at any width
     core = make_core(ModelConfig(core="srmt", hidden=4096, heads=8))
     assert not fused.usable(core, torch.randn(1, 1, 2, 4096))  # the eager loop runs instead

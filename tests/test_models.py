@@ -227,3 +227,26 @@ def test_evaluate_on_no_environments(name):
                                        policy.initial_state(0, N), none, ~none)  # fmt: skip
     (logp.sum() + ent.sum() + value.sum()).backward()
     assert logp.shape == ent.shape == value.shape == (T, 0, N)
+
+
+@pytest.mark.parametrize("queries, keys", [(2, 16), (128, 64), (1, 40)])
+def test_attention_over_many_keys_equals_the_elementwise_form(queries, keys, monkeypatch):
+    """``attend`` splits the heads off from ``blocks.LONG_KEYS`` keys on (a pool of many agents); both
+    forms give the same outputs and gradients, masks included."""
+    from srmt.models import blocks
+
+    g = torch.Generator().manual_seed(3)
+    sums, spread = blocks.head_matrices(32, 4)
+    q = torch.randn(3, queries, 32, generator=g)
+    kv = torch.randn(3, keys, 64, generator=g)
+    blocked = torch.rand(3, 1, keys, 1, generator=g) < 0.3
+    blocked[:, :, 0] = False  # every row keeps a key
+    results = []
+    for long_keys in (keys, keys + 1):  # per head, then elementwise
+        monkeypatch.setattr(blocks, "LONG_KEYS", long_keys)
+        qi, kvi = q.clone().requires_grad_(True), kv.clone().requires_grad_(True)
+        y = blocks.attend(qi, kvi, blocked, sums, spread, 0.0)
+        (y * torch.randn(y.shape, generator=torch.Generator().manual_seed(4))).sum().backward()
+        results.append((y.detach(), qi.grad, kvi.grad))
+    for a, b in zip(*results):
+        assert (a - b).abs().max() < 1e-5

@@ -58,7 +58,14 @@ def attend(
     matrices prepared because the memory cores call this at every step of an unroll, where each
     saved op counts. A row whose keys are all masked gets uniform weights instead of NaN; callers
     never read such rows.
+
+    Long key sequences (a shared pool of many agents) go the batched-product way instead: there the
+    elementwise form's (M, Lq, Lk, D) products are the cost (20x slower forward and backward than
+    per-head matrix products for 128 queries over a pool of 64 agents at width 64; level at about 8-16
+    keys, measured on one thread).
     """
+    if kv.shape[1] >= LONG_KEYS:
+        return _attend_per_head(q, kv, blocked, sums.shape[1], dropout)
     k, v = kv[:, None].chunk(2, -1)  # (M, 1, Lk, D) each
     scores = (q[:, :, None] * k) @ sums  # (M, Lq, Lk, h)
     if blocked is not None:
@@ -67,6 +74,29 @@ def attend(
     if dropout:
         weights = F.dropout(weights, dropout)
     return ((weights @ spread) * v).sum(2)  # (M, Lq, Lk, D) -> (M, Lq, D)
+
+
+# From this many keys on, ``attend`` takes per-head matrix products.
+LONG_KEYS = 16
+
+
+def _attend_per_head(
+    q: torch.Tensor, kv: torch.Tensor, blocked: torch.Tensor | None, heads: int, dropout: float
+) -> torch.Tensor:
+    """``attend`` with the heads split off: (M, h, Lq, d) x (M, h, d, Lk) products."""
+    M, Lq, D = q.shape
+    Lk, d = kv.shape[1], D // heads
+    k, v = kv.chunk(2, -1)  # (M, Lk, D) each
+    qh = q.reshape(M, Lq, heads, d).transpose(1, 2)  # (M, h, Lq, d)
+    kh = k.reshape(M, Lk, heads, d).permute(0, 2, 3, 1)  # (M, h, d, Lk)
+    vh = v.reshape(M, Lk, heads, d).transpose(1, 2)  # (M, h, Lk, d)
+    scores = (qh @ kh) * d**-0.5  # (M, h, Lq, Lk)
+    if blocked is not None:
+        scores = scores.masked_fill(blocked[..., 0][:, None], torch.finfo(scores.dtype).min)
+    weights = softmax(scores, -1)
+    if dropout:
+        weights = F.dropout(weights, dropout)
+    return (weights @ vh).transpose(1, 2).reshape(M, Lq, D)
 
 
 class Attention(nn.Module):

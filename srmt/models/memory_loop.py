@@ -65,6 +65,15 @@ def _sizes(core) -> tuple[int, int, int, int]:
 STACK_LIMIT = 256 * 1024
 
 
+# The C loop steps one agent at a time through matrix-vector products; PyTorch's eager loop multiplies
+# every agent's rows at once. Per agent-step on one core (cores.unroll, 1,024 agents acting / 256
+# agents x 8 steps training, srmt and rmt alike): at width 16 the C loop is 1.5-2.5x faster (acting
+# 9 vs 15 us, training 22 vs 50 us); at 32 level to mixed; at 64 the eager loop is about as fast acting
+# (48 vs 52 us) and 1.6-3x faster training (110-145 vs 200-330 us); at 128 3-4x faster in both. So the
+# C loop runs narrow cores (the Bottleneck's) only.
+MAX_WIDTH = 24
+
+
 def stack_bytes(width: int, mlp: int) -> int:
     return 4 * (10 * width + 2 * mlp)
 
@@ -77,6 +86,8 @@ def usable(core: torch.nn.Module, x: torch.Tensor) -> bool:
     width, heads, _, mlp = _sizes(core)
     if x.device.type != "cpu" or x.dtype != torch.float32 or dropout or width % 8 or mlp % 8:
         return False  # the C code works in rows of 8 floats
+    if width > MAX_WIDTH:
+        return False  # slower than the eager loop there
     if stack_bytes(width, mlp) > STACK_LIMIT:
         return False  # its per-agent arrays live on the stack of an OpenMP thread
     return library(*_sizes(core)) is not None
