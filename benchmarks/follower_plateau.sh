@@ -3,9 +3,24 @@
 # (preset follower-lite, seed 1) with one thing changed at a time, 20,447,232 agent-steps each, then the
 # policy of its best training-map evaluation on the 768 validation-mazes episodes. Re-run to continue:
 # a run with checkpoints resumes, a run with records is skipped. Run from the repository root.
+# `follower_plateau.sh park NAME...` copies unfinished runs into docs/results/follower/inflight (commit
+# that, ~0.2 MB a run) so that a re-run on another machine continues them.
 set -euo pipefail
 OUT=docs/results/follower
 SRMT=${SRMT:-.venv/bin/srmt}
+PARKED=$OUT/inflight
+if [[ ${1:-} == park ]]; then
+  for name in "${@:2}"; do
+    run=runs/plateau/$name
+    newest=$(ls "$run"/checkpoints/ckpt_*.pt 2>/dev/null | sort | tail -1)
+    [[ -n $newest ]] || { echo "park: $run has no checkpoint" >&2; exit 2; }
+    rm -rf "$PARKED/$name.tmp" && mkdir -p "$PARKED/$name.tmp/checkpoints"
+    cp "$run/config.json" "$run/log.jsonl" "$PARKED/$name.tmp/" && cp "$newest" "$PARKED/$name.tmp/checkpoints/"
+    [[ -f $run/best.pt ]] && cp "$run/best.pt" "$PARKED/$name.tmp/"
+    rm -rf "${PARKED:?}/$name" && mv "$PARKED/$name.tmp" "$PARKED/$name" && echo "parked $newest in $PARKED/$name"
+  done
+  exit 0
+fi
 declare -A FLAGS=(
   [ppo-small]="--lr 3e-4 --lr-max 1e-3 --minibatches 4 --no-normalize-advantages --entropy-coef 0.002 --num-envs 16"
   [obs-srmt]="--observation srmt --hidden 968"
@@ -17,6 +32,9 @@ ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
   [[ -f $OUT/plateau-train-$name.json.gz ]] && { echo "$name: recorded"; continue; }
+  if [[ -d $PARKED/$name ]] && ! compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
+    mkdir -p "$(dirname "$run")" && cp -r "$PARKED/$name" "$run"  # a run parked on another machine
+  fi
   if compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
     $SRMT train --resume --out "$run" --threads 1
   else
@@ -25,4 +43,6 @@ for name in "${ORDER[@]}"; do
   fi
   $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "FollowerLite-ours-$name" --threads 1 \
     --out "$OUT/plateau-train-$name.json.gz"
+  rm -f "$OUT/plateau-train-$name.csv"  # the records are the data
+  rm -rf "${PARKED:?}/$name"
 done
