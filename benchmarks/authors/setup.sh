@@ -2,12 +2,18 @@
 # The authors' training code (Aloriosa/srmt) with its three pinned forks, in a folder and a virtual
 # environment of its own, outside this package: nothing of it is imported by srmt.
 #   bash benchmarks/authors/setup.sh [DIR]      (default DIR: ~/srmt-authors)
+# AUTHORS_GIT=URL-or-folder-pattern, with NAME for the repository, clones from elsewhere, e.g. local
+# mirrors: AUTHORS_GIT=/mirrors/Aloriosa+NAME/repo (default https://github.com/Aloriosa/NAME.git).
 # Needs internet (GitHub, PyPI) and a C++ compiler (their planner is built by cppimport on first use).
 set -euo pipefail
 DIR=${1:-$HOME/srmt-authors}
+SOURCE=${AUTHORS_GIT:-https://github.com/Aloriosa/NAME.git}
 mkdir -p "$DIR"
 clone() {  # name commit
-    if [ ! -d "$DIR/$1/.git" ]; then git clone -q "https://github.com/Aloriosa/$1.git" "$DIR/$1"; fi
+    if [ ! -d "$DIR/$1/.git" ]; then git clone -q --no-checkout "${SOURCE//NAME/$1}" "$DIR/$1"; fi
+    # sample-factory's ViZDoom scenarios (*.wad) are large binaries that MAPF never reads and that
+    # snapshot mirrors leave out: without them in the work tree such a checkout succeeds.
+    git -C "$DIR/$1" sparse-checkout set --no-cone '/*' '!*.wad'
     git -C "$DIR/$1" checkout -q "$2"
 }
 clone srmt c987bb4
