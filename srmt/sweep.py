@@ -35,7 +35,7 @@ from pathlib import Path
 from .config import TrainConfig, preset
 from .models.config import MODEL_SIZES, authors_model
 
-REGIMES = ("ours", "paper", "authors-net", "crowd", "lifelong", "follower", "imitation", "smoke")
+REGIMES = ("ours", "paper", "authors-net", "authors-net-ours", "crowd", "lifelong", "follower", "imitation", "smoke")
 LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
@@ -44,6 +44,8 @@ REGIME_DOCS = {
     "authors-net": "the paper regime on the authors' network (model size authors: their GPT-2 block, first step, "
     "zero history and pool, and their observation, as srmt import-authors maps their checkpoints): our trainer "
     "beside theirs (benchmarks/authors); cores srmt, rmt and empty",
+    "authors-net-ours": "the ours regime on the authors' network (as authors-net): whether their network learns "
+    "with our own PPO settings; cores srmt, rmt and empty",
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
     "follower, no early stop), tested on lifelong-mazes (the 128 validation mazes, 8-64 agents)",
@@ -57,6 +59,7 @@ REGIME_DOCS = {
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
 PAPER_REGIMES = ("paper", "authors-net")  # the bottleneck-<reward>-paper presets, one fixed instance per environment
+AUTHORS_NET_REGIMES = ("authors-net", "authors-net-ours")  # model size authors (authors_model)
 AUTHORS_CORES = ("srmt", "rmt", "empty")  # the cores of the authors' code that srmt import-authors maps
 # pseudo-core -> (preset of a reward, smoke preset) of the algorithms that are not PPO
 BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small-{}", "mamba-smoke")}
@@ -144,9 +147,9 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     else:
         base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime in PAPER_REGIMES else ""))
     model = base.model if baseline else replace(base.model, core=spec.core)
-    if spec.regime == "authors-net":
+    if spec.regime in AUTHORS_NET_REGIMES:
         if spec.core not in AUTHORS_CORES:
-            raise ValueError(f"cores: the authors' code has no {spec.core}; the authors-net regime trains "
+            raise ValueError(f"cores: the authors' code has no {spec.core}; the {spec.regime} regime trains "
                              f"{', '.join(AUTHORS_CORES)}")  # fmt: skip
         model = authors_model(spec.core)
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)

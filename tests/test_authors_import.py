@@ -117,7 +117,7 @@ def test_model_config_of_their_settings():
 @pytest.mark.parametrize("core", CORES)
 def test_the_authors_net_regime_trains_the_network_their_weights_fill(core):
     """Our trainer beside theirs (sweep regime authors-net): the model their checkpoints convert to, on the
-    paper regime's settings, and their cores only."""
+    paper regime's settings (authors-net-ours: the ours regime's), and their cores only."""
     from srmt.sweep import RunSpec, regime_config
 
     settings = json.loads(str(np.load(DATA / f"{core}-262k.npz")["config"]))
@@ -125,8 +125,14 @@ def test_the_authors_net_regime_trains_the_network_their_weights_fill(core):
     assert cfg.model == authors_model_config(settings)
     paper = regime_config(RunSpec("paper", "sparse", core, 1))
     assert replace(cfg, model=paper.model) == paper
-    with pytest.raises(ValueError, match="the authors' code has no gru"):
-        regime_config(RunSpec("authors-net", "sparse", "gru", 1))
+    # authors-net-ours: the same network on the ours regime's settings
+    mine = regime_config(RunSpec("authors-net-ours", "sparse", core, 1))
+    assert mine.model == cfg.model
+    ours = regime_config(RunSpec("ours", "sparse", core, 1))
+    assert replace(mine, model=ours.model) == ours
+    for regime in ("authors-net", "authors-net-ours"):
+        with pytest.raises(ValueError, match="the authors' code has no gru"):
+            regime_config(RunSpec(regime, "sparse", "gru", 1))
 
 
 def test_the_cli_converts_and_refuses_what_is_not_theirs(tmp_path):
