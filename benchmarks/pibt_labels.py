@@ -13,6 +13,7 @@ at each other agent's cell in the window, +1 where its PIBT priority is above th
 shared memory) could add to imitation; what stays missing lies beyond the window (chains of pushes).
 
     python benchmarks/pibt_labels.py [--observation follower-plain] [--rounds 5] [--epochs 8] [--priorities]
+        [--expert pibt-ordered]
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def priority_channel(env, priority: np.ndarray, radius: int) -> torch.Tensor:
     return sign.reshape(env.B, env.N, 1, side, side)
 
 
-def labelled_rounds(cfg, rounds: int, priorities: bool = False) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+def labelled_rounds(cfg, rounds: int, priorities: bool = False,
+                    random_ties: bool = True) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:  # fmt: skip
     env = make_train_env(cfg)
     W = env.W
     steps = (0, -W, W, -1, 1)
@@ -56,7 +58,7 @@ def labelled_rounds(cfg, rounds: int, priorities: bool = False) -> tuple[torch.T
     counts = dict(labels=0, closer=0, stay=0, away=0, first_shortest_step=0, closer_tied=0)
     for r in range(rounds):
         obs, _ = env.reset(seed=1000 + r)
-        expert = PIBT(env, torch.arange(env.B) + 100 * r)
+        expert = PIBT(env, torch.arange(env.B) + 100 * r, random_ties=random_ties)
         for _ in range(cfg.rollout):
             label = expert.actions()
             pos, goal, active = env.pos.numpy(), env.goal.numpy(), env.active.numpy()
@@ -88,6 +90,9 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--priorities", action="store_true", help="add the neighbours' PIBT priority channel")
+    parser.add_argument(
+        "--expert", default="pibt", choices=["pibt", "pibt-ordered"], help="pibt-ordered: ties not drawn"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -97,7 +102,7 @@ def main() -> None:
                     obs_channels=observation_channels(obs_name) + args.priorities, obs_radius=radius)  # fmt: skip
     cfg = replace(preset("imitation-lifelong-mazes"), model=model)
     start = time.time()
-    x, y, shares = labelled_rounds(cfg, args.rounds, args.priorities)
+    x, y, shares = labelled_rounds(cfg, args.rounds, args.priorities, args.expert == "pibt")
     print(f"{shares.pop('labels'):,} labels in {time.time() - start:.0f} s: "
           + ", ".join(f"{k} {v:.3f}" for k, v in shares.items()))  # fmt: skip
     held = len(y) // 5  # the last round's share: held out

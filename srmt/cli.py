@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from .eval.baselines import SCRIPTED_NAMES
 from .parsing import count, parse_list
 
 
@@ -603,8 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--scripted",
         nargs="+",
-        choices=["path_following", "pibt", "random"],
-        help="scripted baselines (pibt: the congestion-aware planner PIBT, see srmt/scripted.py)",
+        choices=list(SCRIPTED_NAMES),
+        help="scripted baselines (pibt: the centralised planner PIBT, see srmt/scripted.py; pibt-ordered: its ties "
+        "by the move order, not drawn)",
     )
     ev.add_argument("--suite", help="bottleneck-test (the default) | bottleneck-train | bottleneck-quick | "
                     "bottleneck-shapes (unseen geometries, docs/shapes.png) | "
@@ -650,7 +652,7 @@ def build_parser() -> argparse.ArgumentParser:
     curves.set_defaults(func=_curves)
     ren = sub.add_parser("render", help="an animated episode as SVG or GIF")
     ren.add_argument("--checkpoint", help="run folder or checkpoint file")
-    ren.add_argument("--scripted", choices=["path_following", "pibt", "random"], help="a scripted baseline instead")
+    ren.add_argument("--scripted", choices=list(SCRIPTED_NAMES), help="a scripted baseline instead")
     ren.add_argument("--length", type=int, default=30, help="Bottleneck corridor length")
     ren.add_argument("--seed", type=int, default=0, help="Bottleneck test seed (instance)")
     ren.add_argument("--map", help="a POGEMA ASCII map file with agents (a-z) and goals (A-Z) instead")

@@ -1,6 +1,7 @@
 // One PIBT step of one environment, decision for decision ``scripted.pibt_step`` (the Python reference):
 // the same priority order, the same candidate order (distance to the goal, ties by a uniform draw from the
-// environment's numpy PCG64 stream, drawn in the same order), the same recursion. The stream's state comes
+// environment's numpy PCG64 stream, drawn in the same order; with ``random_ties`` 0 ties keep the move
+// order and nothing is drawn), the same recursion. The stream's state comes
 // in and goes back out, so the Python generator continues exactly where this step left it.
 #include <stdint.h>
 #include <stdlib.h>
@@ -32,6 +33,7 @@ typedef struct {
     int64_t* taken;          // (cells,) agent that claimed a cell, -1 if none
     int64_t* here;           // (cells,) agent standing on a cell, -1 if none
     Pcg rng;
+    int random_ties;
 } Step;
 
 static int plan(Step* s, int64_t i, int64_t asker) {
@@ -45,7 +47,7 @@ static int plan(Step* s, int64_t i, int64_t asker) {
         if (!s->free[c]) continue;
         cells[n] = c;
         d[n] = s->dist[i][c];
-        r[n] = next_double(&s->rng);
+        r[n] = s->random_ties ? next_double(&s->rng) : 0.0;
         n++;
     }
     for (int a = 1; a < n; a++) {  // stable insertion sort by (distance, draw)
@@ -77,9 +79,9 @@ static int plan(Step* s, int64_t i, int64_t asker) {
 // ``here`` come in filled with -1 and go back so; ``rng`` is {state_hi, state_lo, inc_hi, inc_lo}.
 int pibt_step(const int64_t* pos, const uint8_t* free, const int32_t* const* dist, const int64_t* order,
               int64_t n_order, const int64_t* steps, int64_t* target, int64_t* taken, int64_t* here,
-              uint64_t* rng) {
+              uint64_t* rng, int64_t random_ties) {
     Step s = {pos, free, dist, steps, target, taken, here,
-              {((u128)rng[0] << 64) | rng[1], ((u128)rng[2] << 64) | rng[3]}};
+              {((u128)rng[0] << 64) | rng[1], ((u128)rng[2] << 64) | rng[3]}, (int)random_ties};
     for (int64_t j = 0; j < n_order; j++) here[pos[order[j]]] = order[j];
     for (int64_t j = 0; j < n_order; j++)
         if (target[order[j]] < 0) plan(&s, order[j], -1);
@@ -123,7 +125,8 @@ int bfs_fields(const uint8_t* free, int64_t cells, int64_t W, const int64_t* env
 // ``pibt_step`` for B environments of N agents at once: agent (b, i) is planned where ``active`` is set, in
 // the order of falling ``priority`` (ties by index); ``dist`` holds each planned agent's field address,
 // ``rng`` each environment's stream (B, 4), ``target`` (B, N) comes out (-1 for the agents not planned).
-int pibt_batch(int64_t B, int64_t N, int64_t cells, const int64_t* pos, const uint8_t* free, const uint8_t* active,
+int pibt_batch(int64_t B, int64_t N, int64_t cells, int64_t random_ties, const int64_t* pos, const uint8_t* free,
+               const uint8_t* active,
                const int32_t* const* dist, const double* priority, const int64_t* steps, uint64_t* rng,
                int64_t* target, int64_t* taken, int64_t* here, int64_t* order) {
     for (int64_t b = 0; b < B; b++) {
@@ -140,7 +143,7 @@ int pibt_batch(int64_t B, int64_t N, int64_t cells, const int64_t* pos, const ui
         }
         for (int64_t i = 0; i < N; i++) target[b * N + i] = -1;
         pibt_step(pos + b * N, free + b * cells, dist + b * N, order, n, steps, target + b * N, taken, here,
-                  rng + 4 * b);
+                  rng + 4 * b, random_ties);
     }
     return 0;
 }

@@ -97,10 +97,15 @@ class PIBT:
     cell it leaves, which then moves a step later. An agent's priority grows by
     one every step it is not on its goal and falls back to its random tie-breaker (in [0, 1)) when it
     reaches one, so agents left behind get through a congested corridor in turn. It sees the whole map
-    and every agent: a centralised reference, not a learned or decentralised policy."""
+    and every agent: a centralised reference, not a learned or decentralised policy.
 
-    def __init__(self, env: GridEnv, seeds: torch.Tensor, native: bool = True):
+    ``random_ties=False`` (scripted name ``pibt-ordered``) breaks ties among equally close cells by the move
+    order (stay, up, down, left, right) instead of a draw: the same planner with a choice an imitator can
+    learn from what it sees."""
+
+    def __init__(self, env: GridEnv, seeds: torch.Tensor, native: bool = True, random_ties: bool = True):
         self.env = env
+        self.random_ties = random_ties
         self.rngs = [np.random.default_rng(int(s)) for s in seeds.tolist()]
         self.tie = np.stack([rng.random(env.N) for rng in self.rngs])  # (B, N)
         self.priority = self.tie.copy()
@@ -140,7 +145,8 @@ class PIBT:
             dist.setdefault(b, {})[n] = field
         steps = (0, -env.W, env.W, -1, 1)
         for b, fields in dist.items():
-            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], self.rngs[b], steps)
+            rng = self.rngs[b] if self.random_ties else None
+            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], rng, steps)
             for i, c in target.items():
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)
@@ -178,7 +184,7 @@ class PIBT:
                   np.ascontiguousarray(active).view(np.uint8), np.ascontiguousarray(dist),
                   np.ascontiguousarray(self.priority), self._steps, self._words, target, taken, here,
                   self._order)  # fmt: skip
-        sizes = [ctypes.c_int64(v) for v in (env.B, env.N, env.cells)]
+        sizes = [ctypes.c_int64(v) for v in (env.B, env.N, env.cells, int(self.random_ties))]
         self.native.pibt_batch(*sizes, *[a.ctypes.data_as(ctypes.c_void_p) for a in arrays])
         return target
 
@@ -198,8 +204,10 @@ def _pibt_library() -> ctypes.CDLL | None:
 
 
 def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], agents: list[int],
-              priority: np.ndarray, rng: np.random.Generator, steps: tuple[int, ...]) -> dict[int, int]:  # fmt: skip
-    """One PIBT step of one environment: each of ``agents`` (at canvas cells ``pos``) -> its next cell."""
+              priority: np.ndarray, rng: np.random.Generator | None,
+              steps: tuple[int, ...]) -> dict[int, int]:  # fmt: skip
+    """One PIBT step of one environment: each of ``agents`` (at canvas cells ``pos``) -> its next cell.
+    Ties among equally close cells: by ``rng``'s draws, or by the move order where ``rng`` is None."""
     here = {int(pos[n]): n for n in agents}
     target: dict[int, int] = {}  # agent -> its next cell
     taken: dict[int, int] = {}  # next cell -> agent
@@ -207,7 +215,7 @@ def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], ag
     def plan(i: int, asker: int | None) -> bool:
         cur = int(pos[i])
         cells = [cur + s for s in steps if free[cur + s]]
-        order = sorted(cells, key=lambda c: (int(dist[i][c]), rng.random()))
+        order = sorted(cells, key=lambda c: (int(dist[i][c]), rng.random() if rng is not None else 0.0))
         for c in order:
             if c in taken or (asker is not None and c == int(pos[asker])):
                 continue

@@ -54,8 +54,9 @@ def test_the_aggregate_keeps_the_newest_rounds_and_samples_whole_environments():
     assert torch.equal(batch["obs"], obs[:, envs])  # its own observations, decoded
 
 
-def test_a_dagger_round_labels_the_learners_own_states_with_the_experts_actions(tmp_path):
-    cfg = bottleneck(1, bc_rounds=0, beta_decay=0.0)  # beta 0: the learner drives every environment
+@pytest.mark.parametrize("expert", ["pibt", "pibt-ordered"])
+def test_a_dagger_round_labels_the_learners_own_states_with_the_experts_actions(tmp_path, expert):
+    cfg = bottleneck(1, bc_rounds=0, beta_decay=0.0, expert=expert)  # beta 0: the learner drives every environment
     run = make_run(cfg, tmp_path / "run", progress=False)
     learner = run.learner
     with torch.no_grad():  # a learner that always stays: its states never change
@@ -69,7 +70,7 @@ def test_a_dagger_round_labels_the_learners_own_states_with_the_experts_actions(
     env = learner.env
     seed = cfg.seed * 7919
     env.reset(seed=seed)
-    expected = PIBT(env, torch.arange(env.B) + seed).actions()
+    expected = PIBT(env, torch.arange(env.B) + seed, random_ties=expert == "pibt").actions()
     assert torch.equal(data["label"][0].long(), expected)
     assert bool((data["label"] != 0).any())  # the expert wants to move: labels are not the learner's stays
     learner.collect(1, beta=1.0)  # the expert drives: its states change

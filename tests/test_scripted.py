@@ -60,12 +60,14 @@ def test_pibt_gets_through_congestion_that_stops_path_following():
     assert np.mean([r["avg_throughput"] for r in pibt]) > 3 * np.mean([r["avg_throughput"] for r in following])
 
 
-@pytest.mark.parametrize("task, agents, cache", [("lifelong-mazes", 64, 8192), ("lifelong-warehouse", 128, 8192),
-                                                 ("crowd", 16, 8192), ("lifelong-mazes", 64, 100)])  # fmt: skip
-def test_pibt_in_c_makes_the_python_references_decisions(task, agents, cache):
+@pytest.mark.parametrize("task, agents, cache, random_ties", [
+    ("lifelong-mazes", 64, 8192, True), ("lifelong-warehouse", 128, 8192, True), ("crowd", 16, 8192, True),
+    ("lifelong-mazes", 64, 100, True), ("lifelong-mazes", 64, 8192, False), ("crowd", 16, 8192, False)])  # fmt: skip
+def test_pibt_in_c_makes_the_python_references_decisions(task, agents, cache, random_ties):
     """pibt.c against ``pibt_step`` (Python): the same actions at every step of whole episodes, and the
     environments' random streams left in the same state, on congested lifelong maps and crowded corridors,
-    also with a distance-field cache too small for one step's fields (emptied at every step)."""
+    also with a distance-field cache too small for one step's fields (emptied at every step); with ties by
+    the move order (``pibt-ordered``) too, which draws nothing after the priorities' tie-breakers."""
     from srmt.scripted import _pibt_library
 
     if _pibt_library() is None:
@@ -73,7 +75,9 @@ def test_pibt_in_c_makes_the_python_references_decisions(task, agents, cache):
     length = 0 if task.startswith("lifelong") else 10
     cases = [Case(length, seed, 60, agents, task) for seed in range(3)]
     envs = [eval_env(cases), eval_env(cases)]
-    planners = [PIBT(envs[0], torch.arange(3) + 5), PIBT(envs[1], torch.arange(3) + 5, native=False)]
+    planners = [PIBT(envs[0], torch.arange(3) + 5, random_ties=random_ties),
+                PIBT(envs[1], torch.arange(3) + 5, native=False, random_ties=random_ties)]  # fmt: skip
+    started = [rng.bit_generator.state for rng in planners[1].rngs]
     assert planners[0].native is not None and planners[1].native is None
     for planner in planners:
         planner.distances.cache_size = cache
@@ -89,8 +93,9 @@ def test_pibt_in_c_makes_the_python_references_decisions(task, agents, cache):
     assert moved > 60 * agents  # the planners moved agents, so equal actions are not two idle policies
     planners[0].sync_rngs()
     assert (planners[0].distances.generation > 10) == (cache == 100)
-    for ra, rb in zip(planners[0].rngs, planners[1].rngs):
+    for ra, rb, start in zip(planners[0].rngs, planners[1].rngs, started):
         assert ra.bit_generator.state == rb.bit_generator.state
+        assert (rb.bit_generator.state == start) == (not random_ties)
 
 
 def test_distance_fields_in_c_equal_pytorchs_bfs():

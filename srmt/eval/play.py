@@ -10,11 +10,10 @@ import torch
 
 from ..config import TrainConfig
 from ..training import algo_label, method_name
+from .baselines import SCRIPTED_NAMES
 from .results import case_records
 from .runner import evaluate, evaluate_in_pogema
 from .suites import Case
-
-SCRIPTED_NAMES = {"path_following": "PathFollowing", "pibt": "PIBT", "random": "Random"}  # their records' names
 
 
 def policy_fields(cfg: TrainConfig, checkpoint: str, observation: str | None = None) -> dict:

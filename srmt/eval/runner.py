@@ -13,6 +13,7 @@ from ..models.config import policy_observation
 from ..models.policy import NUM_ACTIONS, ActorCritic
 from ..tasks import case_layout, eval_env, get_task
 from ..threads import adapt_threads
+from .baselines import SCRIPTED_NAMES
 from .sampling import gumbel_noise
 from .suites import Case
 
@@ -54,12 +55,12 @@ def scripted_act_fn(env: GridEnv, name: str, seeds: torch.Tensor) -> ActFn:
 
     if name == "path_following":
         return lambda obs, state, reset, active, step: (path_following_actions(env), state)
-    if name == "pibt":
-        planner = PIBT(env, seeds)
+    if name in ("pibt", "pibt-ordered"):
+        planner = PIBT(env, seeds, random_ties=name == "pibt")
         return lambda obs, state, reset, active, step: (planner.actions(), state)
     if name == "random":
         return lambda obs, state, reset, active, step: (gumbel_noise(seeds, step, env.N, NUM_ACTIONS).argmax(-1), state)
-    raise ValueError(f"scripted: unknown name {name!r}; valid: path_following, pibt, random")
+    raise ValueError(f"scripted: unknown name {name!r}; valid: {', '.join(SCRIPTED_NAMES)}")
 
 
 @torch.no_grad()

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-EXPERTS = ("pibt",)
+EXPERTS = ("pibt", "pibt-ordered")
 
 
 @dataclass(frozen=True)
 class ImitationConfig:
     expert: str = "pibt"
-    """imitation: the planner whose actions are the labels (pibt: srmt/scripted.py, sees the whole map)"""
+    """imitation: the planner whose actions are the labels (pibt: srmt/scripted.py, sees the whole map;
+    pibt-ordered: the same with ties among equally close cells by the move order, not drawn)"""
     bc_rounds: int = 2
     """imitation: rounds in which the expert drives every environment (behaviour cloning)"""
     beta_decay: float = 0.5
