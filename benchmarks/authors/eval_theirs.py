@@ -15,6 +15,7 @@ OUT.json --compare SRMT-authors,NAME`` tests the two evaluations against each ot
 """
 
 import argparse
+import gzip
 import json
 import os
 import sys
@@ -91,7 +92,8 @@ def main() -> None:
     # the whole test is srmt eval's bottleneck-test; a part of it is what srmt eval --lengths calls custom
     suite = "bottleneck-test" if set(maps) == known and grid["seed"]["grid_search"] == list(range(10)) else "custom"
     records = [as_our_record(r, args.name, suite, train_seed, args.checkpoint or args.run_dir) for r in results]
-    with open(args.out, "w") as f:
+    opener = gzip.open if args.out.endswith(".gz") else open  # srmt report reads both
+    with opener(args.out, "wt") as f:
         json.dump(records, f, indent=1)
     print(f"wrote {args.out}: {len(records)} episodes in {time.monotonic() - start:.0f} s")
 
