@@ -42,9 +42,10 @@ def priority_channel(env, priority: np.ndarray, radius: int) -> torch.Tensor:
     offsets = (rows[:, None] * W + rows[None, :]).reshape(-1)  # (S*S,) row-major, as the window's
     pos = env.pos.cpu()
     board = torch.full((env.B, env.cells), float("nan"))
-    board.scatter_(1, pos, torch.from_numpy(priority).float())
+    own = torch.from_numpy(priority).float()  # (B, N)
+    board.scatter_(1, pos, own)
     seen = board.gather(1, (pos[..., None] + offsets).reshape(env.B, -1)).reshape(env.B, env.N, -1)
-    sign = torch.sign(seen - torch.from_numpy(priority).float()[..., None]).nan_to_num(0.0)
+    sign = torch.sign(seen - own[..., None]).nan_to_num(0.0)
     return sign.reshape(env.B, env.N, 1, side, side)
 
 

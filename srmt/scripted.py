@@ -87,6 +87,10 @@ class DistanceFields:
         return out
 
 
+# the PIBT variants by name (srmt eval --scripted, imitation --expert) -> PIBT's ``random_ties``
+PIBT_VARIANTS = {"pibt": True, "pibt-ordered": False}
+
+
 class PIBT:
     """Priority Inheritance with Backtracking (Okumura et al., AIJ 2022), one step at a time for every
     environment: agents in priority order take the free neighbouring cell (or their own) closest to

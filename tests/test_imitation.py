@@ -14,7 +14,7 @@ from srmt.eval.runner import evaluate
 from srmt.imitation.buffer import LabelledRounds, pack_ternary, unpack_ternary
 from srmt.imitation.config import ImitationConfig
 from srmt.runlog import read_log
-from srmt.scripted import PIBT
+from srmt.scripted import PIBT, PIBT_VARIANTS
 from srmt.tasks import train_map_cases
 from srmt.training import make_run, policy_from_checkpoint
 
@@ -70,7 +70,7 @@ def test_a_dagger_round_labels_the_learners_own_states_with_the_experts_actions(
     env = learner.env
     seed = cfg.seed * 7919
     env.reset(seed=seed)
-    expected = PIBT(env, torch.arange(env.B) + seed, random_ties=expert == "pibt").actions()
+    expected = PIBT(env, torch.arange(env.B) + seed, random_ties=PIBT_VARIANTS[expert]).actions()
     assert torch.equal(data["label"][0].long(), expected)
     assert bool((data["label"] != 0).any())  # the expert wants to move: labels are not the learner's stays
     learner.collect(1, beta=1.0)  # the expert drives: its states change

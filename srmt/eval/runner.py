@@ -51,12 +51,12 @@ def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None 
 
 
 def scripted_act_fn(env: GridEnv, name: str, seeds: torch.Tensor) -> ActFn:
-    from ..scripted import PIBT, path_following_actions
+    from ..scripted import PIBT, PIBT_VARIANTS, path_following_actions
 
     if name == "path_following":
         return lambda obs, state, reset, active, step: (path_following_actions(env), state)
-    if name in ("pibt", "pibt-ordered"):
-        planner = PIBT(env, seeds, random_ties=name == "pibt")
+    if name in PIBT_VARIANTS:
+        planner = PIBT(env, seeds, random_ties=PIBT_VARIANTS[name])
         return lambda obs, state, reset, active, step: (planner.actions(), state)
     if name == "random":
         return lambda obs, state, reset, active, step: (gumbel_noise(seeds, step, env.N, NUM_ACTIONS).argmax(-1), state)

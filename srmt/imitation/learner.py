@@ -26,7 +26,7 @@ from ..config import TrainConfig
 from ..episodes import EpisodeStats, EpisodeTracker, episode_keys
 from ..loop import Learner, NonFinite, fused_adam
 from ..models.policy import ActorCritic
-from ..scripted import PIBT
+from ..scripted import PIBT, PIBT_VARIANTS
 from ..threads import adapt_threads
 from .buffer import LabelledRounds
 
@@ -75,7 +75,7 @@ class Imitation(Learner):
         seed = self.cfg.seed * 7919 + update * 104_729
         obs, info = env.reset(seed=seed)
         episodes = EpisodeTracker(env, info, self._stats)
-        expert = PIBT(env, torch.arange(env.B) + seed, random_ties=self.cfg.imitation.expert == "pibt")
+        expert = PIBT(env, torch.arange(env.B) + seed, random_ties=PIBT_VARIANTS[self.cfg.imitation.expert])
         if self._distances is not None:
             expert.distances = self._distances
         self._distances = expert.distances
