@@ -55,7 +55,9 @@ class TrainConfig:
     """agent-steps to train for"""
     lr: float = 1.3e-4
     lr_schedule: str = "kl_adaptive"
-    """kl_adaptive (lr / 1.5 when KL > 2 x target, x 1.5 when below half) | constant | linear (to 0)"""
+    """kl_adaptive (lr / 1.5 when KL > 2 x target, x 1.5 when below half; KL after the update) |
+    kl_adaptive_minibatch (the same rule after every minibatch, on its KL before its step: sample-factory's) |
+    constant | linear (to 0)"""
     target_kl: float = 0.008
     lr_min: float = 1e-6
     lr_max: float = 1e-2
@@ -122,7 +124,7 @@ class TrainConfig:
             "algo": ALGOS,
             "task": TRAIN_TASKS,
             "instances": ("fresh", "fixed"),
-            "lr_schedule": ("kl_adaptive", "constant", "linear"),
+            "lr_schedule": ("kl_adaptive", "kl_adaptive_minibatch", "constant", "linear"),
             "reward": (*REWARD_NAMES, "follower"),
         }
         for name, valid in choices.items():

@@ -35,15 +35,20 @@ from pathlib import Path
 from .config import TrainConfig, preset
 from .models.config import MODEL_SIZES, authors_model
 
-REGIMES = ("ours", "paper", "authors-net", "authors-net-ours", "crowd", "lifelong", "follower", "imitation", "smoke")
+REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", "crowd", "lifelong",
+           "follower", "imitation", "smoke")  # fmt: skip
 LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
     "instance per environment; for the transformer cores a causal mask, detached memory, no memory reset in training",
+    "paper-sf": "the paper regime with sample-factory's iteration, as the authors' trainer runs it: a rollout of "
+    "16 x 16,384 samples (16,384 environments x 2 agents x 8 steps) in 16 minibatches, one epoch, the KL-adaptive "
+    "rule after every minibatch on its KL before its step",
     "authors-net": "the paper regime on the authors' network (model size authors: their GPT-2 block, first step, "
     "zero history and pool, and their observation, as srmt import-authors maps their checkpoints): our trainer "
     "beside theirs (benchmarks/authors); cores srmt, rmt and empty",
+    "authors-net-sf": "the paper-sf regime on the authors' network (as authors-net)",
     "authors-net-ours": "the ours regime on the authors' network (as authors-net): whether their network learns "
     "with our own PPO settings; cores srmt, rmt and empty",
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
@@ -58,8 +63,11 @@ REGIME_DOCS = {
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
-PAPER_REGIMES = ("paper", "authors-net")  # the bottleneck-<reward>-paper presets, one fixed instance per environment
-AUTHORS_NET_REGIMES = ("authors-net", "authors-net-ours")  # model size authors (authors_model)
+PAPER_REGIMES = ("paper", "paper-sf", "authors-net", "authors-net-sf")  # the bottleneck-<reward>-paper presets,
+# one fixed instance per environment
+# sample-factory's iteration (the authors' config: batch_size 16384 is a minibatch, num_batches_per_epoch 16)
+SF_REGIMES = ("paper-sf", "authors-net-sf")
+AUTHORS_NET_REGIMES = ("authors-net", "authors-net-sf", "authors-net-ours")  # model size authors (authors_model)
 AUTHORS_CORES = ("srmt", "rmt", "empty")  # the cores of the authors' code that srmt import-authors maps
 # pseudo-core -> (preset of a reward, smoke preset) of the algorithms that are not PPO
 BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small-{}", "mamba-smoke")}
@@ -139,6 +147,8 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
         cfg = replace(base, seed=spec.seed, threads=threads, total_steps=steps, model=model)
         every = max(1, round(LIFELONG_EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * cfg.agents * cfg.rollout)))
         return replace(cfg, eval_every=every, stop_when_solved=0)  # no CSR: nothing is ever "solved"
+    if baseline and spec.regime in SF_REGIMES:
+        raise ValueError(f"cores: {spec.core} is not PPO; the {spec.regime} regime changes PPO's iteration")
     if baseline:  # one configuration of the baseline; the regime decides the task and the instances
         base = preset(baseline[0].format(spec.reward))
         base = replace(base, task="crowd", eval_seeds=2) if spec.regime == "crowd" else base
@@ -155,7 +165,9 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
     if spec.regime in PAPER_REGIMES:
         cfg = replace(cfg, instances="fixed")
-    if spec.regime == "paper" and spec.core in TRANSFORMER_CORES:
+    if spec.regime in SF_REGIMES:
+        cfg = replace(cfg, num_envs=16 * cfg.num_envs, minibatches=16, lr_schedule="kl_adaptive_minibatch")
+    if spec.regime in ("paper", "paper-sf") and spec.core in TRANSFORMER_CORES:
         cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
     per_env = 5 if spec.regime == "crowd" else 2  # agents per environment (crowds: 2, 4, 6, 8 in turn)
     every = max(1, round(EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * per_env * cfg.rollout)))
@@ -350,7 +362,7 @@ def finished(out: Path, spec: RunSpec) -> dict | None:
 
 
 def _from_name(name: str) -> RunSpec:
-    regime, reward, core, seed = name.split("-")
+    regime, reward, core, seed = name.rsplit("-", 3)  # regimes may hold hyphens (authors-net-ours)
     return RunSpec(regime, reward, core, int(seed.removeprefix("s")))
 
 

@@ -41,6 +41,20 @@ def test_paper_regime_applies_the_reference_behaviours():
     assert ours.eval_every * 512 * 16 == paper.eval_every * 1024 * 16
 
 
+def test_paper_sf_regime_is_the_paper_regime_with_sample_factorys_iteration():
+    paper = regime_config(RunSpec("paper", "sparse", "srmt", 1))
+    sf = regime_config(RunSpec("paper-sf", "sparse", "srmt", 1))
+    # the authors' config: batch_size 16384 is one minibatch, num_batches_per_epoch 16 of them an iteration
+    assert sf.num_envs * 2 * sf.rollout == 16 * 16384 and sf.minibatches == 16 and sf.epochs == 1
+    assert sf.lr_schedule == "kl_adaptive_minibatch"
+    same = ("num_envs", "minibatches", "lr_schedule", "eval_every")
+    assert {k: v for k, v in sf.to_dict().items() if k not in same} == {
+        k: v for k, v in paper.to_dict().items() if k not in same
+    }
+    with pytest.raises(ValueError, match="qplex is not PPO"):
+        regime_config(RunSpec("paper-sf", "sparse", "qplex", 1))
+
+
 def test_lifelong_regime_trains_the_cpu_preset_with_the_follower_reward_only():
     cfg = regime_config(RunSpec("lifelong", "follower", "rmt", 2))
     assert (cfg.task, cfg.reward, cfg.agents, cfg.model.core, cfg.seed) == ("lifelong-mazes", "follower", 64, "rmt", 2)

@@ -176,3 +176,15 @@ def test_train_cli_runs_and_help_documents_fields(tmp_path):
     assert (tmp_path / "run" / "config.json").exists() and list((tmp_path / "run" / "tb").iterdir())
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["agent_steps"] == 2048
+
+
+@pytest.mark.parametrize("schedule, steps", [("kl_adaptive", -1), ("kl_adaptive_minibatch", -2)])
+def test_kl_rule_once_an_update_or_after_every_minibatch(tmp_path, schedule, steps):
+    # A target KL nothing stays under: the rule divides the rate by 1.5 at every reading above it. Read
+    # once after the update: one division. Read after each of 4 minibatches on its KL before its step
+    # (sample-factory's): the first reads 0 (the rollout policy itself) and multiplies, the three after
+    # it, which see the drift of the steps before, divide.
+    cfg = smoke(tmp_path, epochs=1, minibatches=4, lr=1e-3, lr_schedule=schedule, target_kl=1e-12, lr_min=1e-9)
+    trainer = make_run(cfg, tmp_path / "run", progress=False)
+    trainer.update_once()
+    assert trainer.learner.lr == pytest.approx(1e-3 * 1.5**steps)

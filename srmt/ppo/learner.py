@@ -1,5 +1,6 @@
 """PPO: rollout -> GAE -> epochs of minibatches of whole environments -> clipped loss; the learning
-rate by a schedule or adapted to the measured KL. ``PPO.update`` is the whole algorithm; the run loop
+rate by a schedule or adapted to the measured KL (once an update, or after every minibatch as
+sample-factory's ``kl_adaptive_minibatch``). ``PPO.update`` is the whole algorithm; the run loop
 (``srmt.loop``) does the rest."""
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ class PPO(Learner):
         if warmup:
             pass  # the policy did not move: its KL says nothing about the learning rate
         elif cfg.lr_schedule == "kl_adaptive":
-            self._adapt_lr(losses["kl"])
+            self._adapt_lr(losses["kl"])  # (kl_adaptive_minibatch adapted it in _optimise)
         elif cfg.lr_schedule == "linear":
             self._set_lr(cfg.lr * (1.0 - (update + 1) / total_updates))
         return losses
@@ -90,6 +91,10 @@ class PPO(Learner):
                             p.grad = None  # Adam leaves a parameter without a gradient (and its moments) alone
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
                 self.optimizer.step()
+                if cfg.lr_schedule == "kl_adaptive_minibatch" and not critic_only:
+                    # sample-factory's rule: this minibatch's KL to the rollout policy, measured before
+                    # its step, so it holds the drift of the minibatches before it (zero on the first)
+                    self._adapt_lr(float(parts.approx_kl))
                 # one op over all parameters: a check per tensor was 2.5% of an update on the Bottleneck
                 if not torch.isfinite(torch.cat([p.detach().reshape(-1) for p in params])).all():
                     raise NonFinite("a parameter")
