@@ -35,8 +35,23 @@ from pathlib import Path
 from .config import TrainConfig, preset
 from .models.config import MODEL_SIZES, authors_model
 
-REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", "crowd", "lifelong",
-           "follower", "imitation", "smoke")  # fmt: skip
+# sample-factory's iteration as the authors ran it (their config: batch_size 16384 is one minibatch,
+# num_batches_per_epoch 16 of them an iteration): 16,384 environments x 2 agents x 8 steps in 16 minibatches
+SF_ITERATION = dict(num_envs=16384, minibatches=16, lr_schedule="kl_adaptive_minibatch")
+# One setting of the paper regime at a time on authors-net-ours (the ours settings on the authors' network,
+# which learns the sparse Bottleneck where authors-net does not): regime "authors-net-ours+<name>".
+ONE_PAPER_SETTING = {
+    "paper-lr": dict(lr=1.3e-4, lr_max=1e-2),  # (the KL rule and its target are the same in both)
+    "paper-batch": dict(num_envs=1024, minibatches=1),  # 16,384 samples, one SGD step an update
+    "sf-batch": SF_ITERATION,
+    "paper-advantages": dict(normalize_advantages=True),
+    "paper-entropy": dict(entropy_coef=0.0156),
+    "paper-instances": dict(instances="fixed"),
+}
+ONE_SETTING_BASE = "authors-net-ours"
+REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours",
+           *(f"{ONE_SETTING_BASE}+{k}" for k in ONE_PAPER_SETTING), "crowd", "lifelong", "follower", "imitation",
+           "smoke")  # fmt: skip
 LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
@@ -51,6 +66,10 @@ REGIME_DOCS = {
     "authors-net-sf": "the paper-sf regime on the authors' network (as authors-net)",
     "authors-net-ours": "the ours regime on the authors' network (as authors-net): whether their network learns "
     "with our own PPO settings; cores srmt, rmt and empty",
+    **{
+        f"{ONE_SETTING_BASE}+{k}": f"authors-net-ours with the paper regime's {', '.join(f'{f} {v}' for f, v in d.items())}"
+        for k, d in ONE_PAPER_SETTING.items()
+    },  # fmt: skip
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
     "follower, no early stop), tested on lifelong-mazes (the 128 validation mazes, 8-64 agents)",
@@ -65,9 +84,13 @@ REGIME_DOCS = {
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
 PAPER_REGIMES = ("paper", "paper-sf", "authors-net", "authors-net-sf")  # the bottleneck-<reward>-paper presets,
 # one fixed instance per environment
-# sample-factory's iteration (the authors' config: batch_size 16384 is a minibatch, num_batches_per_epoch 16)
 SF_REGIMES = ("paper-sf", "authors-net-sf")
-AUTHORS_NET_REGIMES = ("authors-net", "authors-net-sf", "authors-net-ours")  # model size authors (authors_model)
+AUTHORS_NET_REGIMES = (
+    "authors-net",
+    "authors-net-sf",
+    "authors-net-ours",
+    *(f"{ONE_SETTING_BASE}+{k}" for k in ONE_PAPER_SETTING),
+)  # model size authors (authors_model)
 AUTHORS_CORES = ("srmt", "rmt", "empty")  # the cores of the authors' code that srmt import-authors maps
 # pseudo-core -> (preset of a reward, smoke preset) of the algorithms that are not PPO
 BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small-{}", "mamba-smoke")}
@@ -166,7 +189,10 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     if spec.regime in PAPER_REGIMES:
         cfg = replace(cfg, instances="fixed")
     if spec.regime in SF_REGIMES:
-        cfg = replace(cfg, num_envs=16 * cfg.num_envs, minibatches=16, lr_schedule="kl_adaptive_minibatch")
+        cfg = replace(cfg, **SF_ITERATION)
+    _, _, setting = spec.regime.partition("+")
+    if setting:
+        cfg = replace(cfg, **ONE_PAPER_SETTING[setting])
     if spec.regime in ("paper", "paper-sf") and spec.core in TRANSFORMER_CORES:
         cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
     per_env = 5 if spec.regime == "crowd" else 2  # agents per environment (crowds: 2, 4, 6, 8 in turn)

@@ -23,17 +23,19 @@ DATA = Path(__file__).parent / "data" / "authors"
 CORES = ("srmt", "rmt", "empty")
 
 
-def their_run(tmp_path: Path, core: str) -> tuple[Path, np.lib.npyio.NpzFile]:
+def their_run(tmp_path: Path, core: str, recording: str = "262k", train_step: int = 16,
+              env_steps: int = 262144) -> tuple[Path, np.lib.npyio.NpzFile]:  # fmt: skip
     """Their run folder as their trainer leaves it: config.json and checkpoint_p0/*.pth (a torch pickle
-    holding numpy scalars, as sample-factory writes it)."""
-    record = np.load(DATA / f"{core}-262k.npz")
+    holding numpy scalars, as sample-factory writes it), from the recording ``<core>-<recording>.npz``."""
+    record = np.load(DATA / f"{core}-{recording}.npz")
     run = tmp_path / f"authors-{core}"
     (run / "checkpoint_p0").mkdir(parents=True)
     (run / "config.json").write_text(str(record["config"]))
     weights = OrderedDict((k.removeprefix("weights/"), torch.from_numpy(record[k])) for k in record.files
                           if k.startswith("weights/"))  # fmt: skip
-    path = run / "checkpoint_p0" / "checkpoint_000000016_262144.pth"
-    torch.save({"model": weights, "env_steps": 262144, "train_step": 16, "best_performance": np.float64(0.0)}, path)
+    path = run / "checkpoint_p0" / f"checkpoint_{train_step:09d}_{env_steps}.pth"
+    torch.save({"model": weights, "env_steps": env_steps, "train_step": train_step,
+                "best_performance": np.float64(0.0)}, path)  # fmt: skip
     return path, record
 
 
@@ -67,24 +69,48 @@ def test_their_weights_give_their_logits_step_by_step_with_memory_carried(tmp_pa
         np.testing.assert_allclose(ours[active], theirs[active], atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("observation, differing", [("authors", 0), ("srmt", 13)])
-def test_our_engine_replays_their_episodes_with_their_observations(observation, differing):
-    """Their recorded actions replayed on our engine from the same instances (test seed = their seed): the
-    ``authors`` observation equals theirs at every step; ``srmt``'s BFS paths break ties otherwise."""
+def replay_differences(record, episodes: list[tuple[int, int]], observation: str) -> int:
+    """Steps at which our engine, replaying their recorded actions from the same instances (``episodes``:
+    corridor length and test seed = their seed, per recorded episode), shows other observations than theirs."""
     from srmt.envs.grid import GridEnv
     from srmt.tasks import ENGINE_SETTINGS, Case, case_layout
 
-    record = np.load(DATA / "srmt-262k.npz")
     steps = 0
-    for e, length in enumerate((3, 5, 20)):  # record_logits.py's default maps, seeds 0, 1, 2
-        env = GridEnv([case_layout(Case(length, e, 2 * length + 100))], auto_reset=False, observation=observation,
+    for e, (length, seed) in enumerate(episodes):
+        env = GridEnv([case_layout(Case(length, seed, 2 * length + 100))], auto_reset=False, observation=observation,
                       **ENGINE_SETTINGS)  # fmt: skip
         obs, _ = env.reset()
         theirs, actions = record[f"episode{e}/obs"], record[f"episode{e}/actions"]
         for t in range(len(actions)):
             steps += int(not np.array_equal(obs[0].numpy(), theirs[t]))
             obs, *_ = env.step(torch.from_numpy(actions[t])[None])
-    assert steps == differing
+    return steps
+
+
+@pytest.mark.parametrize("observation, differing", [("authors", 0), ("srmt", 13)])
+def test_our_engine_replays_their_episodes_with_their_observations(observation, differing):
+    """The ``authors`` observation equals theirs at every step; ``srmt``'s BFS paths break ties otherwise
+    (record_logits.py's default maps, seeds 0, 1, 2)."""
+    record = np.load(DATA / "srmt-262k.npz")
+    assert replay_differences(record, [(3, 0), (5, 1), (20, 2)], observation) == differing
+
+
+def test_a_trained_policy_of_theirs_is_ours_over_whole_episodes(tmp_path):
+    """Their SRMT seed 1 at 11,272,192 agent-steps (it solves corridors up to L = 30), 8 whole episodes of
+    L 5-30 recorded by their inference (record_logits.py --steps 300): the same logits at every step with
+    the memory carried, and the same observations from our engine replaying their actions."""
+    checkpoint, record = their_run(tmp_path, "srmt", "11m", train_step=688, env_steps=11272192)
+    policy, _ = policy_from_checkpoint(load_checkpoint(import_authors(checkpoint, tmp_path / "srmt.pt")))
+    episodes = [(int(m.removeprefix("bottlenecks9-v_corr-").removesuffix("_len")), int(s))
+                for m, s in zip(record["maps"], record["seeds"])]  # fmt: skip
+    assert len(episodes) == 8
+    steps = 0
+    for e in range(len(episodes)):
+        ours, active = our_logits(policy, record, e)
+        np.testing.assert_allclose(ours[active], record[f"episode{e}/logits"][active], atol=1e-5, rtol=0)
+        steps += len(active)
+    assert steps > 900  # whole episodes, not their first steps
+    assert replay_differences(record, episodes, "authors") == 0
 
 
 def test_our_paper_reference_mode_is_not_their_model(tmp_path):

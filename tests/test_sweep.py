@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import pytest
 from conftest import srmt
@@ -378,3 +379,22 @@ def test_a_sweep_on_a_dask_cluster_gives_the_records_of_a_local_sweep(tmp_path):
         assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
     bad = srmt(*args, "--executor", "ray://x:1", "--out", "x", cwd=tmp_path)
     assert bad.returncode != 0 and "executor: expected local or dask://HOST:PORT" in bad.stderr
+
+
+def test_one_paper_setting_regimes_change_that_setting_alone():
+    from srmt.sweep import ONE_PAPER_SETTING
+
+    base = regime_config(RunSpec("authors-net-ours", "sparse", "srmt", 1))
+    paper = regime_config(RunSpec("authors-net", "sparse", "srmt", 1))
+    for name, changes in ONE_PAPER_SETTING.items():
+        cfg = regime_config(RunSpec(f"authors-net-ours+{name}", "sparse", "srmt", 1))
+        differ = {k for k, v in cfg.to_dict().items() if v != base.to_dict()[k]} - {"eval_every"}
+        assert differ == set(changes), name
+        if name != "sf-batch":  # the paper regime's own value (sf-batch: sample-factory's iteration, paper-sf's)
+            assert all(getattr(paper, k) == v for k, v in changes.items()), name
+    sf = regime_config(RunSpec("paper-sf", "sparse", "srmt", 1))
+    assert all(getattr(sf, k) == v for k, v in ONE_PAPER_SETTING["sf-batch"].items())
+    # the six settings are all the paper regime changes on that network
+    together = replace(base, **{k: v for d in ONE_PAPER_SETTING.values() if d is not ONE_PAPER_SETTING["sf-batch"]
+                                for k, v in d.items()})  # fmt: skip
+    assert replace(together, eval_every=paper.eval_every) == paper

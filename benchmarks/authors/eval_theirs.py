@@ -6,12 +6,17 @@ their ``experiments/sparse_rewards/sparse_rewards.yaml``, restricted to the corr
 for, run sequentially on one CPU thread. Run it from their checkout with their virtual environment:
 
     cd $AUTHORS/srmt && $AUTHORS/venv/bin/python /path/to/benchmarks/authors/eval_theirs.py \\
-        RUN_DIR OUT.json [--lengths 3,10,50,100] [--seeds 0-9] [--checkpoint FILE.pth]
+        RUN_DIR OUT.json [--lengths 3,10,50,100] [--seeds 0-9] [--checkpoint FILE.pth] [--pass-infos]
 
 RUN_DIR is their run folder; without ``--checkpoint`` the newest ``checkpoint_*.pth`` in it is played
 (their evaluation's ``latest``). OUT.json holds one record per episode in ``srmt eval``'s form (their
 toolbox's ``{metrics, env_grid_search, algorithm}`` with our map names), so that ``srmt report ours.json
 OUT.json --compare SRMT-authors,NAME`` tests the two evaluations against each other.
+
+The toolbox's episode loop calls their ``act(obs)`` without the step's ``infos``, and their inference then
+overwrites every agent's memory, a finished agent's too; in their training (sample-factory skips inactive
+agents) and in their ``utils/eval_utils.py`` (which passes ``infos``) a finished agent's memory stays as it
+was. ``--pass-infos`` plays the toolbox's episodes with the step's ``infos`` handed to ``act``.
 """
 
 import argparse
@@ -26,9 +31,10 @@ import compat  # noqa: E402,F401  (their code on torch 2.13 without CUDA)
 
 sys.path.insert(0, os.getcwd())  # their checkout
 
+import pogema_toolbox.evaluator  # noqa: E402  (their fork)
 import yaml  # noqa: E402
 from env.create_env import create_env_base  # noqa: E402  (theirs)
-from pogema_toolbox.evaluator import evaluation  # noqa: E402  (their fork)
+from pogema_toolbox.evaluator import evaluation  # noqa: E402
 from pogema_toolbox.registry import ToolboxRegistry  # noqa: E402
 from srmt.inference import AttnCoreMemInference, AttnCoreMemInferenceConfig  # noqa: E402  (theirs)
 from srmt.preprocessing import follower_preprocessor  # noqa: E402  (theirs)
@@ -52,7 +58,17 @@ def main() -> None:
     parser.add_argument("--seeds", default="0-9", help="test seeds (their grid: 0-9)")
     parser.add_argument("--checkpoint", help="a checkpoint file instead of the run's newest")
     parser.add_argument("--name", default="AttnCoreMem", help="algorithm name in the records")
+    parser.add_argument(
+        "--algo-seed",
+        type=int,
+        default=0,
+        help="their inference's seed (the toolbox's default 0): "
+        "torch is seeded with it at every episode's start, so every episode samples from one stream",
+    )
+    parser.add_argument("--pass-infos", action="store_true", help="act() gets each step's infos (module doc)")
     args = parser.parse_args()
+    if args.pass_infos:
+        pogema_toolbox.evaluator.run_episode = episode_with_infos  # what its sequential backend calls
 
     # what their eval.py registers
     ToolboxRegistry.register_env("Pogema-v0", create_env_base, EnvironmentBtlnck)
@@ -79,6 +95,7 @@ def main() -> None:
         "num_process": 1,
         "parallel_backend": "sequential",
         "device": "cpu",
+        "seed": args.algo_seed,
     }
     if args.checkpoint:
         algo["custom_path_to_weights"] = os.path.abspath(args.checkpoint)
@@ -96,6 +113,21 @@ def main() -> None:
     with opener(args.out, "wt") as f:
         json.dump(records, f, indent=1)
     print(f"wrote {args.out}: {len(records)} episodes in {time.monotonic() - start:.0f} s")
+
+
+def episode_with_infos(env, algo):
+    """The toolbox's episode (reset with the config's seed, step until all agents are done or the time is
+    up, its ResultsHolder's metrics) with the previous step's ``infos`` passed to ``act``."""
+    algo.reset_states()
+    holder = pogema_toolbox.evaluator.ResultsHolder()
+    obs, _ = env.reset(seed=env.grid_config.seed)
+    infos = None
+    while True:
+        actions = algo.act(obs, custom_num_agents=env.grid_config.num_agents, infos=infos)[0]
+        obs, _, terminated, truncated, infos = env.step(actions)
+        holder.after_step(infos)
+        if all(terminated) or all(truncated):
+            return holder.get_final()
 
 
 def as_our_record(result: dict, name: str, suite: str, train_seed: int, checkpoint: str) -> dict:

@@ -72,6 +72,8 @@ def main() -> None:
         record[f"weights/{key}"] = value[:used] if key.endswith("wpe.weight") else value
     with open(os.path.join(args.run_dir, "config.json")) as f:
         record["config"] = np.array(json.dumps(json.load(f)))
+    record["maps"] = np.array(args.maps.split(","))  # episode e: maps[e] with seed args.seed + e
+    record["seeds"] = args.seed + np.arange(len(args.maps.split(",")))
     np.savez_compressed(args.out, **record)
     print(f"wrote {args.out}: {len(args.maps.split(','))} episodes of up to {args.steps} steps")
 
