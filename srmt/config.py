@@ -39,6 +39,10 @@ class TrainConfig:
     """sparse | directional | directional_negative | moving_negative | dense | follower (lifelong)"""
     instances: str = "fresh"
     """fresh: a new start/goal draw every episode; fixed: one per environment (the reference)"""
+    instances_per_map: int = 0
+    """with instances fixed, on the Bottleneck: how many distinct instances each map has across all the
+    environments (0: each environment its own); the authors' 16 environments each drew one instance of every
+    map, 16 per map"""
     episode_steps: int = 512
     """episode limit of the training maps"""
     seed: int = 1
@@ -107,7 +111,7 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
-        for name in ("eval_every", "stop_when_solved", "threads", "critic_warmup"):
+        for name in ("eval_every", "stop_when_solved", "threads", "critic_warmup", "instances_per_map"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be 0 or more, got {getattr(self, name)}")
         for name in ("lr", "lr_min", "lr_max", "target_kl", "clip", "value_clip"):
@@ -118,6 +122,10 @@ class TrainConfig:
                 raise ValueError(f"{name}: must be between 0 and 1, got {getattr(self, name)}")
         if self.minibatches > self.num_envs:
             raise ValueError(f"minibatches: {self.minibatches} is more than num_envs {self.num_envs}")
+        if self.instances_per_map and self.instances != "fixed":
+            raise ValueError(
+                f"instances_per_map: {self.instances_per_map} needs instances fixed, got {self.instances!r}"
+            )
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {

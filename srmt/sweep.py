@@ -38,20 +38,23 @@ from .models.config import MODEL_SIZES, authors_model
 # sample-factory's iteration as the authors ran it (their config: batch_size 16384 is one minibatch,
 # num_batches_per_epoch 16 of them an iteration): 16,384 environments x 2 agents x 8 steps in 16 minibatches
 SF_ITERATION = dict(num_envs=16384, minibatches=16, lr_schedule="kl_adaptive_minibatch")
-# One setting of the paper regime at a time on authors-net-ours (the ours settings on the authors' network,
-# which learns the sparse Bottleneck where authors-net does not): regime "authors-net-ours+<name>".
-ONE_PAPER_SETTING = {
+# One setting changed on a base regime: regime "<base>+<name>". On authors-net-ours (the ours settings on
+# the authors' network, which learns the sparse Bottleneck where authors-net does not) one paper setting at
+# a time; on authors-net-sf the instances of the authors' trainer.
+ONE_SETTING = {
     "paper-lr": dict(lr=1.3e-4, lr_max=1e-2),  # (the KL rule and its target are the same in both)
     "paper-batch": dict(num_envs=1024, minibatches=1),  # 16,384 samples, one SGD step an update
     "sf-batch": SF_ITERATION,
     "paper-advantages": dict(normalize_advantages=True),
     "paper-entropy": dict(entropy_coef=0.0156),
     "paper-instances": dict(instances="fixed"),
+    # their 16 environments each drew one instance of every map: 16 instances per map in all
+    "their-instances": dict(instances="fixed", instances_per_map=16),
 }
-ONE_SETTING_BASE = "authors-net-ours"
-REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours",
-           *(f"{ONE_SETTING_BASE}+{k}" for k in ONE_PAPER_SETTING), "crowd", "lifelong", "follower", "imitation",
-           "smoke")  # fmt: skip
+PAPER_SETTINGS = ("paper-lr", "paper-batch", "sf-batch", "paper-advantages", "paper-entropy", "paper-instances")
+ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "authors-net-sf+their-instances")
+REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", *ONE_SETTING_REGIMES,
+           "crowd", "lifelong", "follower", "imitation", "smoke")  # fmt: skip
 LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
@@ -67,8 +70,9 @@ REGIME_DOCS = {
     "authors-net-ours": "the ours regime on the authors' network (as authors-net): whether their network learns "
     "with our own PPO settings; cores srmt, rmt and empty",
     **{
-        f"{ONE_SETTING_BASE}+{k}": f"authors-net-ours with the paper regime's {', '.join(f'{f} {v}' for f, v in d.items())}"
-        for k, d in ONE_PAPER_SETTING.items()
+        name: f"{name.partition('+')[0]} with "
+        + ", ".join(f"{k} {v}" for k, v in ONE_SETTING[name.partition("+")[2]].items())
+        for name in ONE_SETTING_REGIMES
     },  # fmt: skip
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
     "lifelong": "the lifelong-mazes-small preset (64 agents on the POGEMA benchmark's training mazes, reward "
@@ -85,12 +89,7 @@ TRANSFORMER_CORES = ("srmt", "rmt", "attention")
 PAPER_REGIMES = ("paper", "paper-sf", "authors-net", "authors-net-sf")  # the bottleneck-<reward>-paper presets,
 # one fixed instance per environment
 SF_REGIMES = ("paper-sf", "authors-net-sf")
-AUTHORS_NET_REGIMES = (
-    "authors-net",
-    "authors-net-sf",
-    "authors-net-ours",
-    *(f"{ONE_SETTING_BASE}+{k}" for k in ONE_PAPER_SETTING),
-)  # model size authors (authors_model)
+AUTHORS_NET_REGIMES = ("authors-net", "authors-net-sf", "authors-net-ours")  # model size authors (authors_model)
 AUTHORS_CORES = ("srmt", "rmt", "empty")  # the cores of the authors' code that srmt import-authors maps
 # pseudo-core -> (preset of a reward, smoke preset) of the algorithms that are not PPO
 BASELINE_PRESETS = {"qplex": ("qplex-{}", "qplex-smoke"), "mamba": ("mamba-small-{}", "mamba-smoke")}
@@ -170,7 +169,8 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
         cfg = replace(base, seed=spec.seed, threads=threads, total_steps=steps, model=model)
         every = max(1, round(LIFELONG_EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * cfg.agents * cfg.rollout)))
         return replace(cfg, eval_every=every, stop_when_solved=0)  # no CSR: nothing is ever "solved"
-    if baseline and spec.regime in SF_REGIMES:
+    regime, _, setting = spec.regime.partition("+")  # a base regime and one setting changed on it
+    if baseline and regime in SF_REGIMES:
         raise ValueError(f"cores: {spec.core} is not PPO; the {spec.regime} regime changes PPO's iteration")
     if baseline:  # one configuration of the baseline; the regime decides the task and the instances
         base = preset(baseline[0].format(spec.reward))
@@ -178,22 +178,21 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     elif spec.regime == "crowd":
         base = preset(f"crowd-{spec.reward}")
     else:
-        base = preset(f"bottleneck-{spec.reward}" + ("-paper" if spec.regime in PAPER_REGIMES else ""))
+        base = preset(f"bottleneck-{spec.reward}" + ("-paper" if regime in PAPER_REGIMES else ""))
     model = base.model if baseline else replace(base.model, core=spec.core)
-    if spec.regime in AUTHORS_NET_REGIMES:
+    if regime in AUTHORS_NET_REGIMES:
         if spec.core not in AUTHORS_CORES:
             raise ValueError(f"cores: the authors' code has no {spec.core}; the {spec.regime} regime trains "
                              f"{', '.join(AUTHORS_CORES)}")  # fmt: skip
         model = authors_model(spec.core)
     cfg = replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or TOTAL_STEPS, model=model)
-    if spec.regime in PAPER_REGIMES:
+    if regime in PAPER_REGIMES:
         cfg = replace(cfg, instances="fixed")
-    if spec.regime in SF_REGIMES:
+    if regime in SF_REGIMES:
         cfg = replace(cfg, **SF_ITERATION)
-    _, _, setting = spec.regime.partition("+")
     if setting:
-        cfg = replace(cfg, **ONE_PAPER_SETTING[setting])
-    if spec.regime in ("paper", "paper-sf") and spec.core in TRANSFORMER_CORES:
+        cfg = replace(cfg, **ONE_SETTING[setting])
+    if regime in ("paper", "paper-sf") and spec.core in TRANSFORMER_CORES:
         cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
     per_env = 5 if spec.regime == "crowd" else 2  # agents per environment (crowds: 2, 4, 6, 8 in turn)
     every = max(1, round(EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * per_env * cfg.rollout)))

@@ -382,7 +382,9 @@ def test_a_sweep_on_a_dask_cluster_gives_the_records_of_a_local_sweep(tmp_path):
 
 
 def test_one_paper_setting_regimes_change_that_setting_alone():
-    from srmt.sweep import ONE_PAPER_SETTING
+    from srmt.sweep import ONE_SETTING, PAPER_SETTINGS
+
+    ONE_PAPER_SETTING = {k: ONE_SETTING[k] for k in PAPER_SETTINGS}
 
     base = regime_config(RunSpec("authors-net-ours", "sparse", "srmt", 1))
     paper = regime_config(RunSpec("authors-net", "sparse", "srmt", 1))
@@ -398,3 +400,7 @@ def test_one_paper_setting_regimes_change_that_setting_alone():
     together = replace(base, **{k: v for d in ONE_PAPER_SETTING.values() if d is not ONE_PAPER_SETTING["sf-batch"]
                                 for k, v in d.items()})  # fmt: skip
     assert replace(together, eval_every=paper.eval_every) == paper
+    # the authors' trainer's instances on authors-net-sf: 16 per map, everything else authors-net-sf's
+    theirs = regime_config(RunSpec("authors-net-sf+their-instances", "sparse", "srmt", 1))
+    assert replace(theirs, instances_per_map=0) == regime_config(RunSpec("authors-net-sf", "sparse", "srmt", 1))
+    assert theirs.instances_per_map == 16

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
+from srmt.config import preset
 from srmt.envs import GridEnv, make_layout
 from srmt.envs.paths import bfs_next
 from srmt.scripted import path_following_actions
@@ -87,6 +89,26 @@ def test_fresh_instances_change_every_episode_fixed_do_not():
             if int(env.t[0]) == 0:
                 starts.add(tuple(env.pos[0].tolist()))
         assert (len(starts) > 1) == expect_change, instances
+
+
+def test_instances_per_map_repeat_fixed_instances_across_environments():
+    def instances(env) -> list[tuple]:
+        env.reset(seed=1)
+        return [(tuple(env.pos[b].tolist()), tuple(env.goal[b].tolist())) for b in range(env.B)]
+
+    lengths = (3, 5)
+    pooled = instances(bottleneck_train_env(40, instances="fixed", lengths=lengths, instances_per_map=4))
+    for m in range(len(lengths)):  # environment g runs map g % 2: 20 environments, 4 instances among them
+        assert len(set(pooled[m::2])) == 4
+        assert pooled[m::2][:4] == pooled[m::2][4:8]  # the k-th of its map: g // 2 % 4
+    own = instances(bottleneck_train_env(40, instances="fixed", lengths=lengths))
+    assert len(set(own[0::2])) > 4  # without a pool each environment draws its own
+    # a process's slice holds the same instances as the one-process run's environments
+    part = instances(bottleneck_train_env(10, instances="fixed", lengths=lengths, instances_per_map=4, env_offset=10,
+                                          total_envs=40))  # fmt: skip
+    assert part == pooled[10:20]
+    with pytest.raises(ValueError, match="instances_per_map: 4 needs instances fixed"):
+        replace(preset("bottleneck-sparse"), instances_per_map=4).validate()
 
 
 # ------------------------------------------------------------------------------------------

@@ -101,17 +101,27 @@ def bottleneck_train_env(
     device: str | torch.device = "cpu",
     env_offset: int = 0,
     total_envs: int | None = None,
+    instances_per_map: int = 0,
 ) -> GridEnv:
     """Training environments ``env_offset .. env_offset + num_envs - 1`` of ``total_envs`` (all, by
     default): environment g runs map ``lengths[g % len(lengths)]``. A process of a distributed run
-    holds one slice; the slices together are exactly the environments of a one-process run."""
+    holds one slice; the slices together are exactly the environments of a one-process run. With
+    ``instances_per_map`` k > 0 the first instances come from k per map (environment g: the
+    ``(g // len(lengths)) % k``-th of its map), so that fixed instances repeat across environments."""
     if instances not in INSTANCES:
         raise ValueError(f"instances: unknown value {instances!r}; valid: {', '.join(INSTANCES)}")
     if num_envs < 1:
         raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
     total_envs = total_envs or num_envs
     slot_length = [lengths[(env_offset + b) % len(lengths)] for b in range(num_envs)]
-    first_seeds = np.random.default_rng(seed).integers(0, 2**31, size=total_envs)[env_offset : env_offset + num_envs]
+    if instances_per_map:
+        pool = np.random.default_rng(seed).integers(0, 2**31, size=(len(lengths), instances_per_map))
+        g = np.arange(env_offset, env_offset + num_envs)
+        first_seeds = pool[g % len(lengths), (g // len(lengths)) % instances_per_map]
+    else:
+        first_seeds = np.random.default_rng(seed).integers(0, 2**31, size=total_envs)[
+            env_offset : env_offset + num_envs
+        ]
     layouts = [bottleneck_layout(L, int(s), episode_steps) for L, s in zip(slot_length, first_seeds)]
 
     def fresh(b: int, rng: np.random.Generator):
@@ -147,7 +157,7 @@ class BottleneckTask(Task):
     def train_env(self, cfg, num_envs: int, env_offset: int, device: str | torch.device) -> GridEnv:
         return bottleneck_train_env(num_envs, reward=cfg.reward, instances=cfg.instances, seed=cfg.seed,
                                     episode_steps=cfg.episode_steps, device=device, env_offset=env_offset,
-                                    total_envs=cfg.num_envs)  # fmt: skip
+                                    total_envs=cfg.num_envs, instances_per_map=cfg.instances_per_map)  # fmt: skip
 
     def train_cases(self, seeds: int, episode_steps: int) -> list[Case]:
         return [Case(L, s, episode_steps) for L in TRAIN_LENGTHS for s in range(seeds)]
