@@ -52,7 +52,10 @@ ONE_SETTING = {
     "their-instances": dict(instances="fixed", instances_per_map=16),
 }
 PAPER_SETTINGS = ("paper-lr", "paper-batch", "sf-batch", "paper-advantages", "paper-entropy", "paper-instances")
-ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "authors-net-sf+their-instances")
+# paper-sf+their-instances: the paper regime as the authors' trainer runs it (its iteration and its
+# instances), the one of them that learns the sparse Bottleneck on their network (docs/RESULTS.md)
+ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "authors-net-sf+their-instances",
+                       "paper-sf+their-instances")  # fmt: skip
 REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", *ONE_SETTING_REGIMES,
            "crowd", "lifelong", "follower", "imitation", "smoke")  # fmt: skip
 LIFELONG_REGIMES = ("lifelong", "follower", "imitation")

@@ -404,3 +404,6 @@ def test_one_paper_setting_regimes_change_that_setting_alone():
     theirs = regime_config(RunSpec("authors-net-sf+their-instances", "sparse", "srmt", 1))
     assert replace(theirs, instances_per_map=0) == regime_config(RunSpec("authors-net-sf", "sparse", "srmt", 1))
     assert theirs.instances_per_map == 16
+    # and on our network in the paper regime's reference mode
+    mine = regime_config(RunSpec("paper-sf+their-instances", "sparse", "srmt", 1))
+    assert replace(mine, instances_per_map=0) == sf and mine.model.attn_mask == "causal"
