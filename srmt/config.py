@@ -122,6 +122,8 @@ class TrainConfig:
                 raise ValueError(f"{name}: must be between 0 and 1, got {getattr(self, name)}")
         if self.minibatches > self.num_envs:
             raise ValueError(f"minibatches: {self.minibatches} is more than num_envs {self.num_envs}")
+        if self.instances_per_map and self.task != "bottleneck":
+            raise ValueError(f"instances_per_map: only the Bottleneck has maps with fixed instances, not {self.task}")
         if self.instances_per_map and self.instances != "fixed":
             raise ValueError(
                 f"instances_per_map: {self.instances_per_map} needs instances fixed, got {self.instances!r}"

@@ -109,6 +109,8 @@ def test_instances_per_map_repeat_fixed_instances_across_environments():
     assert part == pooled[10:20]
     with pytest.raises(ValueError, match="instances_per_map: 4 needs instances fixed"):
         replace(preset("bottleneck-sparse"), instances_per_map=4).validate()
+    with pytest.raises(ValueError, match="only the Bottleneck"):
+        replace(preset("crowd-sparse"), instances="fixed", instances_per_map=4).validate()
 
 
 # ------------------------------------------------------------------------------------------
