@@ -396,7 +396,7 @@ def test_one_paper_setting_regimes_change_that_setting_alone():
             assert all(getattr(paper, k) == v for k, v in changes.items()), name
     sf = regime_config(RunSpec("paper-sf", "sparse", "srmt", 1))
     assert all(getattr(sf, k) == v for k, v in ONE_PAPER_SETTING["sf-batch"].items())
-    # the six settings are all the paper regime changes on that network
+    # the five paper settings together (not sample-factory's iteration) are the authors-net regime
     together = replace(base, **{k: v for d in ONE_PAPER_SETTING.values() if d is not ONE_PAPER_SETTING["sf-batch"]
                                 for k, v in d.items()})  # fmt: skip
     assert replace(together, eval_every=paper.eval_every) == paper

@@ -40,8 +40,9 @@ def main() -> None:
 
     cfg = AttnCoreMemInferenceConfig(path_to_weights=args.run_dir, custom_path_to_weights=args.checkpoint, device="cpu")
     algo = AttnCoreMemInference(cfg)
+    maps = args.maps.split(",")
     record = {}
-    for e, name in enumerate(args.maps.split(",")):
+    for e, name in enumerate(maps):
         env_cfg = EnvironmentBtlnck(with_animation=False)
         env_cfg.grid_config.map_name = name
         seed = args.seed + e  # another instance (and sampling stream) per episode
@@ -72,10 +73,10 @@ def main() -> None:
         record[f"weights/{key}"] = value[:used] if key.endswith("wpe.weight") else value
     with open(os.path.join(args.run_dir, "config.json")) as f:
         record["config"] = np.array(json.dumps(json.load(f)))
-    record["maps"] = np.array(args.maps.split(","))  # episode e: maps[e] with seed args.seed + e
-    record["seeds"] = args.seed + np.arange(len(args.maps.split(",")))
+    record["maps"] = np.array(maps)  # episode e: maps[e] with seed args.seed + e
+    record["seeds"] = args.seed + np.arange(len(maps))
     np.savez_compressed(args.out, **record)
-    print(f"wrote {args.out}: {len(args.maps.split(','))} episodes of up to {args.steps} steps")
+    print(f"wrote {args.out}: {len(maps)} episodes of up to {args.steps} steps")
 
 
 if __name__ == "__main__":
