@@ -4,13 +4,25 @@
 # with test records is skipped, so the same command continues the protocol on any machine; park the
 # running one (park.sh) before a machine goes. Run from the repository root:
 #   bash benchmarks/authors/train_all.sh [DIR]
+# One run per core: start it once per core (taskset -c 0 ..., taskset -c 1 ...); each run is locked
+# (DIR/train_dir/NAME.lock, flock) by the instance that trains it, and the other takes the next one.
 set -euo pipefail
 DIR=${1:-$HOME/srmt-authors}
 HERE=$(cd "$(dirname "$0")" && pwd)
+mkdir -p "$DIR/train_dir"
 for run in "srmt 1" "rmt 1" "empty 1" "srmt 2" "rmt 2" "srmt 3" "rmt 3"; do
     set -- $run
     NAME=authors-sparse-$1-s$2
     [ -f "$HERE/../../docs/results/authors/$NAME-test.json.gz" ] && { echo "$NAME: done"; continue; }
-    bash "$HERE/train.sh" "$1" "$2" "$DIR"
-    bash "$HERE/finish.sh" "$NAME" "$DIR"
+    rc=0
+    (
+        flock -n 9 || exit 75
+        bash "$HERE/train.sh" "$1" "$2" "$DIR"
+        bash "$HERE/finish.sh" "$NAME" "$DIR"
+    ) 9>"$DIR/train_dir/$NAME.lock" || rc=$?
+    case $rc in
+        0) ;;
+        75) echo "$NAME: trained by another instance" ;;
+        *) exit "$rc" ;;
+    esac
 done
