@@ -481,6 +481,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from .sweep import (
         REGIMES,
         TOTAL_STEPS,
+        check_prerequisites,
         estimate,
         finished,
         grid,
@@ -490,7 +491,7 @@ def _sweep(args: argparse.Namespace) -> int:
         write_progress,
     )
 
-    algos = parse_list(args.algos, "algos", valid=ALGOS[:3])  # imitation has no sweep regime yet
+    algos = parse_list(args.algos, "algos", valid=ALGOS[:3])  # imitation: its regimes
     ppo_cores = _cores(args.cores)  # checked even when no PPO run uses them: a typo should not pass unseen
     cores = (list(ppo_cores) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
     rewards = parse_list(args.rewards, "rewards", valid=(*REWARD_NAMES, "follower"))  # follower: lifelong's
@@ -509,6 +510,7 @@ def _sweep(args: argparse.Namespace) -> int:
     out, work = Path(args.out), Path(args.work or Path("runs") / "sweeps" / Path(args.out).name)
     if not args.park_every >= 0:
         raise ValueError(f"park-every: must be 0 (never) or more seconds, got {args.park_every}")
+    check_prerequisites(specs, out, ordered=args.executor == "local")  # dask starts runs in no order
 
     def tell_duration(runs) -> None:
         # Measuring takes a few seconds per configuration: say so first, so the wait is not silent.

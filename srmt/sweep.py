@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .config import TrainConfig, preset
-from .models.config import MODEL_SIZES, authors_model
+from .models.config import MODEL_SIZES, ModelConfig, authors_model
 
 # sample-factory's iteration as the authors ran it (their config: batch_size 16384 is one minibatch,
 # num_batches_per_epoch 16 of them an iteration): 16,384 environments x 2 agents x 8 steps in 16 minibatches
@@ -57,8 +57,18 @@ PAPER_SETTINGS = ("paper-lr", "paper-batch", "sf-batch", "paper-advantages", "pa
 ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "authors-net-sf+their-instances",
                        "paper-sf+their-instances")  # fmt: skip
 REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", *ONE_SETTING_REGIMES,
-           "crowd", "lifelong", "follower", "imitation", "smoke")  # fmt: skip
-LIFELONG_REGIMES = ("lifelong", "follower", "imitation")
+           "crowd", "lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo",
+           "smoke")  # fmt: skip
+LIFELONG_REGIMES = ("lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo")
+# Imitation then PPO (docs/RESULTS.md, "Imitation of PIBT, then PPO"): imitation-follower imitates PIBT on
+# Follower's observation for 20 rounds (2,621,440 labelled agent-steps), where the pilot's training-map curve
+# flattened; imitation-follower-ppo fine-tunes that run's evaluated policy with FollowerLite's PPO for
+# 8,192,000 agent-steps, its first 20 updates training the value head alone (the pilot without them fell away
+# from the teacher: its first advantages came from an untrained critic).
+IMITATION_ROUNDS = 20
+FINE_TUNE_STEPS = 8_192_000
+CRITIC_WARMUP_UPDATES = 20
+FINE_TUNES = {"imitation-follower-ppo": "imitation-follower"}  # regime -> the regime of the run it starts from
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
@@ -86,6 +96,11 @@ REGIME_DOCS = {
     "imitation": "the imitation-lifelong-mazes preset (imitation of PIBT on the training mazes, 64 agents: behaviour "
     "cloning then DAgger, 60 rounds of 128 steps), tested on lifelong-mazes; its parks leave the aggregate of "
     "labelled rounds behind (a run resumed from one starts a new aggregate)",
+    "imitation-follower": f"the imitation regime on Follower's observation (the follower regime's network for "
+    f"every core), {IMITATION_ROUNDS} rounds, tested on lifelong-mazes",
+    "imitation-follower-ppo": f"FollowerLite's PPO (the follower regime) from the imitation-follower run's "
+    f"evaluated policy, {FINE_TUNE_STEPS:,} agent-steps, the value head alone for the first {CRITIC_WARMUP_UPDATES} "
+    "updates; needs that run finished (sweep both regimes together: each seed's imitation runs come first)",
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
@@ -106,8 +121,11 @@ EVAL_EVERY_AGENT_STEPS = 409_600
 LIFELONG_EVAL_EVERY_AGENT_STEPS = 2_048_000
 # The test suite of each regime, and for the smoke regime (which only tests the runner) the corridor
 # lengths of a custom suite instead of the 580 test episodes.
-TEST_SUITES = {"smoke": ("custom", [3, 5]), "crowd": ("crowd-test", None), "lifelong": ("lifelong-mazes", None),
-               "follower": ("lifelong-mazes", None), "imitation": ("lifelong-mazes", None)}  # fmt: skip
+TEST_SUITES = {
+    "smoke": ("custom", [3, 5]),
+    "crowd": ("crowd-test", None),
+    **{regime: ("lifelong-mazes", None) for regime in LIFELONG_REGIMES},
+}
 TOTAL_STEPS = 20_000_000
 # How often the running runs' newest checkpoints are copied into out/inflight: every blob committed
 # stays in every clone, so often enough that a lost machine costs at most half an hour of training.
@@ -135,6 +153,11 @@ class RunSpec:
         return self.core.upper() if self.regime == "ours" else f"{self.core.upper()}-{self.regime}"
 
 
+def follower_model(core: str) -> ModelConfig:
+    """A core at the lifelong size on Follower's observation (its planner's path, radius 3)."""
+    return replace(MODEL_SIZES["lifelong"], core=core, observation="follower", obs_radius=3, obs_channels=2)
+
+
 def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 0) -> TrainConfig:
     """The training config of one run of the grid (``total_steps`` None: the paper's 2e7, or the
     smoke preset's own)."""
@@ -151,21 +174,21 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     if spec.regime in LIFELONG_REGIMES:
         if baseline:
             raise ValueError(f"cores: {spec.core} has no lifelong preset; the {spec.regime} regime trains PPO's cores")
-        if spec.regime == "imitation":  # its own rounds and evaluations (every 5 rounds)
+        if spec.regime in ("imitation", "imitation-follower"):  # its own rounds and evaluations (every 5 rounds)
             base = preset("imitation-lifelong-mazes")
-            model = replace(base.model, core=spec.core)
-            return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
-                           model=model, stop_when_solved=0)  # fmt: skip
+            model, steps = replace(base.model, core=spec.core), total_steps or base.total_steps
+            if spec.regime == "imitation-follower":
+                rounds = base.num_envs * base.agents * base.rollout * IMITATION_ROUNDS  # agent-steps
+                model, steps = follower_model(spec.core), total_steps or rounds
+            return replace(base, seed=spec.seed, threads=threads, total_steps=steps, model=model,
+                           stop_when_solved=0)  # fmt: skip
         if spec.regime == "follower":
             base = preset("follower-lite")
-            model = (
-                base.model
-                if spec.core == "empty"
-                else replace(
-                    MODEL_SIZES["lifelong"], core=spec.core, observation="follower", obs_radius=3, obs_channels=2
-                )
-            )
+            model = base.model if spec.core == "empty" else follower_model(spec.core)
             steps = total_steps or base.total_steps
+        elif spec.regime == "imitation-follower-ppo":  # the imitation run's network; run_one sets init_from
+            base = replace(preset("follower-lite"), critic_warmup=CRITIC_WARMUP_UPDATES)
+            model, steps = follower_model(spec.core), total_steps or FINE_TUNE_STEPS
         else:
             base = preset("lifelong-mazes-small")
             model, steps = replace(base.model, core=spec.core), total_steps or TOTAL_STEPS
@@ -223,6 +246,13 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
 
     folder = work / spec.name
     cfg = regime_config(spec, total_steps, threads)
+    start_from = prerequisite(spec)
+    if start_from is not None:  # a fine-tuning run: the policy its imitation run was evaluated with
+        source = out / "best" / f"{start_from.name}.pt"
+        if not source.exists():
+            raise ValueError(f"{spec.name}: starts from {start_from.name}'s policy, and {source} does not exist "
+                             f"(sweep --regimes {start_from.regime} first)")  # fmt: skip
+        cfg = replace(cfg, init_from=str(source))
     parked = out / "inflight" / spec.name
     if not list_checkpoints(folder / "checkpoints") and list_checkpoints(parked / "checkpoints"):
         unpark(parked, folder)
@@ -236,9 +266,9 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     # the best training-map policy; a task without training-map evaluations (smoke) has the last one
     best = folder / "best.pt" if (folder / "best.pt").exists() else list_checkpoints(folder / "checkpoints")[-1]
     data = load_checkpoint(best)
-    policy, _ = policy_from_checkpoint(data)
+    policy, trained = policy_from_checkpoint(data)  # its config names what trained it (init_algo: imitation+ppo)
     start = time.perf_counter()
-    records, results = run_suite(suite_cases(suite, lengths), suite=suite, policy=policy, cfg=cfg,
+    records, results = run_suite(suite_cases(suite, lengths), suite=suite, policy=policy, cfg=trained,
                                  algorithm=spec.algorithm, checkpoint=f"{spec.name}/{best.name}",
                                  regime=spec.regime)  # fmt: skip
     eval_s = time.perf_counter() - start
@@ -262,6 +292,32 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
     _write_json(out / "summary" / f"{spec.name}.json", summary)  # last: the marker that the run is finished
     shutil.rmtree(parked, ignore_errors=True)  # finished: nothing left to resume
     return summary
+
+
+def check_prerequisites(specs: list[RunSpec], out: Path, ordered: bool) -> None:
+    """A one-line error for a fine-tuning run whose starting run has not finished in ``out`` and is not in
+    ``specs`` either (``ordered``: the scheduler runs a grid's starting runs first; otherwise they must have
+    finished before)."""
+    names = {s.name for s in specs} if ordered else set()
+    orphans = [s.name for s in specs if (p := prerequisite(s)) and p.name not in names and finished(out, p) is None
+               and finished(out, s) is None]  # fmt: skip
+    if orphans:
+        where = f"neither finished in {out} nor in this sweep" if ordered else f"not finished in {out}"
+        first = ", ".join(sorted({prerequisite(_from_name(n)).regime for n in orphans}))
+        raise ValueError(f"regimes: {', '.join(orphans)} start(s) from a run {where} (sweep {first} first)")
+
+
+def _can_start(spec: RunSpec, out: Path, todo: list[RunSpec], running: dict) -> bool:
+    """Whether ``spec``'s prerequisite (if any) has finished; one that failed in this sweep (neither to do,
+    running nor finished) lets the run start, so that it fails with the reason."""
+    before = prerequisite(spec)
+    return before is None or finished(out, before) is not None or (before not in todo and before.name not in running)
+
+
+def prerequisite(spec: RunSpec) -> RunSpec | None:
+    """The run whose evaluated policy ``spec`` starts from (a fine-tuning regime's), or None."""
+    base = FINE_TUNES.get(spec.regime)
+    return None if base is None else RunSpec(base, spec.reward, spec.core, spec.seed)
 
 
 class WallClock:
@@ -488,6 +544,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
 
     threads = threads_per_job(jobs) if threads is None else threads
     todo = [s for s in specs if finished(out, s) is None]
+    check_prerequisites(specs, out, ordered=True)
     print(f"srmt sweep: {len(specs)} runs, {len(specs) - len(todo)} finished, {len(todo)} to run, "
           f"{jobs} at a time with {threads or 'adaptive'} thread(s) each", file=sys.stderr)  # fmt: skip
     running: dict[str, tuple[subprocess.Popen, RunSpec, float, object]] = {}  # process, run, start, lock
@@ -503,8 +560,9 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         while (todo or running) and not stopping["signum"]:
-            while todo and len(running) < jobs:
-                spec = todo.pop(0)
+            while len(running) < jobs and (ready := [s for s in todo if _can_start(s, out, todo, running)]):
+                spec = ready[0]
+                todo.remove(spec)
                 lock = claim(work, spec.name)
                 if lock is None:  # two sweeps training one run would write the same folders
                     skipped += 1
@@ -600,17 +658,23 @@ def claim(work: Path, name: str):
 
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:
-    """For every (regime, reward, core) of the ``ours``, ``crowd`` and ``lifelong`` regimes whose seeds
+    """For every (regime, reward, core) of the ``ours``, ``crowd``, ``lifelong`` and ``imitation-follower-ppo``
+    regimes whose seeds
     have all finished, copies the best seed's policy (``out/best/<run>.pt``, or the run folder's
     ``best.pt`` for runs finished before that copy existed) — the highest training-map evaluation, CSR
     then ISR, or throughput for lifelong runs; ties: the lowest seed; never the test suite — to
     ``into/<core>-<reward>.pt`` (ours), ``into/<core>-crowd-<reward>.pt`` or
-    ``into/<core>-lifelong-mazes.pt``. Returns the files written."""
+    ``into/<core>-lifelong-mazes.pt``, ``into/<core>-imitation-lifelong-mazes.pt``. Returns the files written."""
     import shutil
 
     from .checkpoint import load_checkpoint
 
-    names = {"ours": "{core}-{reward}.pt", "crowd": "{core}-crowd-{reward}.pt", "lifelong": "{core}-lifelong-mazes.pt"}
+    names = {
+        "ours": "{core}-{reward}.pt",
+        "crowd": "{core}-crowd-{reward}.pt",
+        "lifelong": "{core}-lifelong-mazes.pt",
+        "imitation-follower-ppo": "{core}-imitation-lifelong-mazes.pt",
+    }
     groups: dict[tuple[str, str, str], list[RunSpec]] = {}
     for spec in specs:
         if spec.regime in names:

@@ -407,3 +407,57 @@ def test_one_paper_setting_regimes_change_that_setting_alone():
     # and on our network in the paper regime's reference mode
     mine = regime_config(RunSpec("paper-sf+their-instances", "sparse", "srmt", 1))
     assert replace(mine, instances_per_map=0) == sf and mine.model.attn_mask == "causal"
+
+
+def test_imitation_follower_regimes_imitate_on_followers_observation_then_fine_tune_the_same_network():
+    imitate = regime_config(RunSpec("imitation-follower", "follower", "srmt", 2))
+    tune = regime_config(RunSpec("imitation-follower-ppo", "follower", "srmt", 2))
+    assert (imitate.algo, imitate.model.observation) == ("imitation", "follower")
+    assert imitate.total_steps == 16 * 64 * 128 * 20  # 20 rounds
+    assert tune.model == imitate.model == regime_config(RunSpec("follower", "follower", "srmt", 1)).model
+    assert (tune.algo, tune.total_steps, tune.critic_warmup, tune.seed) == ("ppo", 8_192_000, 20, 2)
+    assert tune.lr == preset("follower-lite").lr
+    assert tune.num_envs * tune.agents * tune.rollout * tune.eval_every == 2_048_000
+    empty = regime_config(RunSpec("imitation-follower", "follower", "empty", 1)).model
+    assert empty.hidden == MODEL_SIZES["lifelong"].hidden  # one network for every core, not FollowerLite's
+
+
+def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evaluated_policy(tmp_path, monkeypatch):
+    from srmt import sweep
+    from srmt.checkpoint import load_checkpoint
+    from srmt.imitation.config import ImitationConfig
+
+    imitate, tune = (RunSpec(r, "follower", "gru", 1) for r in ("imitation-follower", "imitation-follower-ppo"))
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=r"^regimes: imitation-follower-ppo-follower-gru-s1 start\(s\) from a run "
+                       r"neither finished in .* nor in this sweep \(sweep imitation-follower first\)$"):  # fmt: skip
+        sweep.check_prerequisites([tune], out, ordered=True)
+    sweep.check_prerequisites([imitate, tune], out, ordered=True)  # the scheduler runs the imitation first
+    with pytest.raises(ValueError, match=r"from a run not finished in"):
+        sweep.check_prerequisites([imitate, tune], out, ordered=False)
+    assert sweep._can_start(imitate, out, [imitate, tune], {})
+    assert not sweep._can_start(tune, out, [imitate, tune], {})  # its imitation is still to do
+    assert not sweep._can_start(tune, out, [tune], {imitate.name: 0})  # or running
+    with pytest.raises(ValueError, match=r"starts from imitation-follower-follower-gru-s1's policy, and .* not exist"):
+        sweep.run_one(tune, tmp_path / "work", out, None, 1)
+
+    # The chain on a small task: the two regimes' roles with the Bottleneck's configs.
+    small = replace(preset("bottleneck-sparse"), num_envs=16, rollout=16, eval_every=0, threads=1, log_every=1,
+                    model=replace(preset("bottleneck-sparse").model, core="gru"))  # fmt: skip
+    configs = {"imitation-follower": replace(small, algo="imitation", total_steps=16 * 2 * 16 * 2, epochs=1,
+                                             imitation=ImitationConfig(buffer_rounds=2, window=8)),
+               "imitation-follower-ppo": replace(small, total_steps=16 * 2 * 16, critic_warmup=1)}  # fmt: skip
+    monkeypatch.setattr(sweep, "regime_config", lambda spec, *_: configs[spec.regime])
+    monkeypatch.setitem(sweep.TEST_SUITES, "imitation-follower", ("custom", [3]))
+    monkeypatch.setitem(sweep.TEST_SUITES, "imitation-follower-ppo", ("custom", [3]))
+    sweep.run_one(imitate, tmp_path / "work", out, None, 1)
+    assert sweep._can_start(tune, out, [tune], {})
+    summary = sweep.run_one(tune, tmp_path / "work", out, None, 1)
+    started = json.loads((tmp_path / "work" / tune.name / "config.json").read_text())["init_from"]
+    assert started == str(out / "best" / f"{imitate.name}.pt")
+    assert summary["algorithm"] == "GRU-imitation-follower-ppo"
+    records = load_json(out / "records" / f"{tune.name}.json.gz")
+    assert {r["algo"] for r in records} == {"imitation+ppo"}
+    assert {r["algo"] for r in load_json(out / "records" / f"{imitate.name}.json.gz")} == {"imitation"}
+    shipped = json.loads(load_checkpoint(out / "best" / f"{tune.name}.pt")["config"])
+    assert (shipped["algo"], shipped["init_algo"]) == ("ppo", "imitation")
