@@ -480,7 +480,6 @@ def _sweep(args: argparse.Namespace) -> int:
     from .progress import duration
     from .sweep import (
         REGIMES,
-        TOTAL_STEPS,
         check_prerequisites,
         estimate,
         finished,
@@ -514,11 +513,15 @@ def _sweep(args: argparse.Namespace) -> int:
 
     def tell_duration(runs) -> None:
         # Measuring takes a few seconds per configuration: say so first, so the wait is not silent.
-        kinds = len({(s.regime, s.core) for s in runs})
-        print(f"measuring the training speed of {kinds} configuration(s), about {4 * kinds} s ...", flush=True)
+        kinds = {(s.regime, s.core): regime_config(s, total).algo for s in runs}
+        rounds = sum(algo == "imitation" for algo in kinds.values())
+        more = f", and a minute or two for each of its {rounds} imitation configuration(s)" if rounds else ""
+        print(f"measuring the training speed of {len(kinds)} configuration(s), about {4 * (len(kinds) - rounds)} s"
+              f"{more} ...", flush=True)  # fmt: skip
         est = estimate(runs, args.jobs, total)
         speeds = ", ".join(f"{k} {v:,}/s" for k, v in est["speeds"].items())
-        steps = f"{total or TOTAL_STEPS:,}"
+        budgets = sorted({regime_config(s, total).total_steps for s in runs})  # regimes have their own
+        steps = f"{budgets[0]:,}" if len(budgets) == 1 else f"{budgets[0]:,} to {budgets[-1]:,}"
         print(f"{len(runs)} runs of up to {steps} agent-steps, {args.jobs} at a time; training speeds: {speeds}")
         print(
             f"estimated total: {duration(est['hours'] * 3600)} if no run stops early (the early-stopping rule "

@@ -713,7 +713,9 @@ def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: 
             from .bench import calls_per_second
 
             trainer = make_run(cfg, tmp, progress=False)
-            speeds[key] = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=1)
+            # an imitation round (131k agent-steps, a minute or two) is measured once, its start-up included
+            warmup = 0 if cfg.algo == "imitation" else 1
+            speeds[key] = trainer.steps_per_update * calls_per_second(trainer.update_once, seconds, warmup=warmup)
     seconds_total = sum(regime_config(s, total_steps).total_steps / speeds[(s.regime, s.core)] for s in specs)
     return {"speeds": {f"{r}/{c}": round(v) for (r, c), v in speeds.items()}, "hours": seconds_total / jobs / 3600}
 
