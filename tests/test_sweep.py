@@ -85,7 +85,7 @@ def test_dry_run_prints_the_grid_and_an_estimate(tmp_path):
     proc = srmt(*SWEEP, "--dry-run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "smoke-sparse-gru-s2" in proc.stdout and "estimated total:" in proc.stdout
-    assert "4 runs of 25,600 agent-steps" in proc.stdout
+    assert "4 runs of up to 25,600 agent-steps" in proc.stdout
     assert not (tmp_path / "out").exists()
 
 
