@@ -658,13 +658,13 @@ def claim(work: Path, name: str):
 
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:
-    """For every (regime, reward, core) of the ``ours``, ``crowd``, ``lifelong`` and ``imitation-follower-ppo``
-    regimes whose seeds
-    have all finished, copies the best seed's policy (``out/best/<run>.pt``, or the run folder's
-    ``best.pt`` for runs finished before that copy existed) — the highest training-map evaluation, CSR
-    then ISR, or throughput for lifelong runs; ties: the lowest seed; never the test suite — to
-    ``into/<core>-<reward>.pt`` (ours), ``into/<core>-crowd-<reward>.pt`` or
-    ``into/<core>-lifelong-mazes.pt``, ``into/<core>-imitation-lifelong-mazes.pt``. Returns the files written."""
+    """For every (regime, reward, core) of the ``ours``, ``crowd``, ``lifelong`` and
+    ``imitation-follower-ppo`` regimes whose seeds have all finished, copies the best seed's policy
+    (``out/best/<run>.pt``, or the run folder's ``best.pt`` for runs finished before that copy existed) —
+    the highest training-map evaluation, CSR then ISR, or throughput for lifelong runs; ties: the lowest
+    seed; never the test suite — to ``into/<core>-<reward>.pt`` (ours), ``into/<core>-crowd-<reward>.pt``,
+    ``into/<core>-lifelong-mazes.pt`` or ``into/<core>-imitation-lifelong-mazes.pt``. Returns the files
+    written."""
     import shutil
 
     from .checkpoint import load_checkpoint
