@@ -174,6 +174,14 @@ def test_ship_best_takes_the_best_training_map_score_and_the_lowest_seed_on_ties
         (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
     shipped = ship_best(crowd, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
     assert [p.name for p in shipped] == ["gru-crowd-sparse.pt"] and load_checkpoint(shipped[0])["seed"] == 2
+    # imitation then PPO: the fine-tuned policies are shipped, not the imitation stage's
+    both = grid(["gru"], ["follower"], [1, 2], ["imitation-follower", "imitation-follower-ppo"])
+    for spec, score in zip(both, ([0.9], [0.5], [0.4], [0.6])):  # seed 1 both stages, then seed 2
+        save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
+                        name=f"{spec.name}.pt")  # fmt: skip
+        (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
+    shipped = ship_best(both, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+    assert [p.name for p in shipped] == ["gru-imitation-lifelong-mazes.pt"] and load_checkpoint(shipped[0])["seed"] == 2
 
 
 def test_learning_curve_reads_the_evaluations_and_gives_the_first_solved_step(tmp_path):
