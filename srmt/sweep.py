@@ -286,6 +286,7 @@ def run_one(spec: RunSpec, work: Path, out: Path, total_steps: int | None, threa
         "first_train_map_csr_0.9_at": first_solved_at(curve),
         "train_map_curve": curve,
         "best_checkpoint_update": int(data["update"]),
+        **({"starts_from": start_from.name} if start_from is not None else {}),  # the run it fine-tunes
         **{f"test_{k}": round(sum(m[k] for m in results) / len(results), 4) for k in _test_metrics(results)},
     }
     save_policy(data, out / "best" / f"{spec.name}.pt")  # the evaluated policy, without what only resuming needs

@@ -464,7 +464,7 @@ def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evalu
     summary = sweep.run_one(tune, tmp_path / "work", out, None, 1)
     started = json.loads((tmp_path / "work" / tune.name / "config.json").read_text())["init_from"]
     assert started == str(out / "best" / f"{imitate.name}.pt")
-    assert summary["algorithm"] == "GRU-imitation-follower-ppo"
+    assert summary["algorithm"] == "GRU-imitation-follower-ppo" and summary["starts_from"] == imitate.name
     records = load_json(out / "records" / f"{tune.name}.json.gz")
     assert {r["algo"] for r in records} == {"imitation+ppo"}
     assert {r["algo"] for r in load_json(out / "records" / f"{imitate.name}.json.gz")} == {"imitation"}
