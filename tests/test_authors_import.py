@@ -189,3 +189,27 @@ def test_the_authors_variant_is_only_what_their_code_runs():
         ActorCritic(ModelConfig(core="attention", variant="authors", attn_mask="causal", reset_memory=False))
     with pytest.raises(ValueError, match="variant: unknown value 'gpt'; valid: paper, authors"):
         ActorCritic(ModelConfig(core="rmt", variant="gpt"))
+
+
+def test_train_all_started_once_per_core_trains_every_run_once(tmp_path):
+    """benchmarks/authors/train_all.sh beside itself (one per core): each run is trained and finished by one
+    instance only. train.sh and finish.sh are stand-ins that log the run and write its test records."""
+    import subprocess
+
+    here = tmp_path / "benchmarks" / "authors"
+    here.mkdir(parents=True)
+    (here / "train_all.sh").write_text((Path(__file__).parents[1] / "benchmarks/authors/train_all.sh").read_text())
+    log = tmp_path / "trained.log"
+    (here / "train.sh").write_text(f'sleep 0.3; echo "$1 $2" >> {log}\n')
+    records = tmp_path / "docs" / "results" / "authors"
+    records.mkdir(parents=True)
+    (here / "finish.sh").write_text(f'touch {records}/"$1"-test.json.gz\n')
+    (records / "authors-sparse-srmt-s1-test.json.gz").touch()  # finished before: skipped by both
+    dirs = [subprocess.Popen(["bash", str(here / "train_all.sh"), str(tmp_path / "dir")], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True) for _ in range(2)]  # fmt: skip
+    outputs = [p.communicate(timeout=60)[0] for p in dirs]
+    assert [p.returncode for p in dirs] == [0, 0], outputs
+    trained = sorted(" ".join(line.split()[:2]) for line in log.read_text().splitlines())
+    assert trained == sorted(["rmt 1", "empty 1", "srmt 2", "rmt 2", "srmt 3", "rmt 3"])  # each once
+    assert sum("trained by another instance" in out for out in outputs) >= 1
+    assert all(out.startswith("authors-sparse-srmt-s1: done") for out in outputs)
