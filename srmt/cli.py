@@ -490,7 +490,7 @@ def _sweep(args: argparse.Namespace) -> int:
         write_progress,
     )
 
-    algos = parse_list(args.algos, "algos", valid=ALGOS[:3])  # imitation: its regimes
+    algos = parse_list(args.algos, "algos", valid=ALGOS[:3])  # imitation: its own regimes, not --algos
     ppo_cores = _cores(args.cores)  # checked even when no PPO run uses them: a typo should not pass unseen
     cores = (list(ppo_cores) if "ppo" in algos else []) + [a for a in ALGOS[1:] if a in algos]
     rewards = parse_list(args.rewards, "rewards", valid=(*REWARD_NAMES, "follower"))  # follower: lifelong's

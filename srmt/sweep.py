@@ -176,12 +176,11 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
             raise ValueError(f"cores: {spec.core} has no lifelong preset; the {spec.regime} regime trains PPO's cores")
         if spec.regime in ("imitation", "imitation-follower"):  # its own rounds and evaluations (every 5 rounds)
             base = preset("imitation-lifelong-mazes")
-            model, steps = replace(base.model, core=spec.core), total_steps or base.total_steps
             if spec.regime == "imitation-follower":
-                rounds = base.num_envs * base.agents * base.rollout * IMITATION_ROUNDS  # agent-steps
-                model, steps = follower_model(spec.core), total_steps or rounds
-            return replace(base, seed=spec.seed, threads=threads, total_steps=steps, model=model,
-                           stop_when_solved=0)  # fmt: skip
+                base = replace(base, total_steps=base.num_envs * base.agents * base.rollout * IMITATION_ROUNDS,
+                               model=follower_model(spec.core))  # fmt: skip
+            return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
+                           model=replace(base.model, core=spec.core), stop_when_solved=0)  # fmt: skip
         if spec.regime == "follower":
             base = preset("follower-lite")
             model = base.model if spec.core == "empty" else follower_model(spec.core)
@@ -299,13 +298,14 @@ def check_prerequisites(specs: list[RunSpec], out: Path, ordered: bool) -> None:
     """A one-line error for a fine-tuning run whose starting run has not finished in ``out`` and is not in
     ``specs`` either (``ordered``: the scheduler runs a grid's starting runs first; otherwise they must have
     finished before)."""
-    names = {s.name for s in specs} if ordered else set()
-    orphans = [s.name for s in specs if (p := prerequisite(s)) and p.name not in names and finished(out, p) is None
-               and finished(out, s) is None]  # fmt: skip
+    planned = set(specs) if ordered else set()
+    orphans = {s: p for s in specs if (p := prerequisite(s)) and p not in planned and finished(out, p) is None
+               and finished(out, s) is None}  # fmt: skip
     if orphans:
         where = f"neither finished in {out} nor in this sweep" if ordered else f"not finished in {out}"
-        first = ", ".join(sorted({prerequisite(_from_name(n)).regime for n in orphans}))
-        raise ValueError(f"regimes: {', '.join(orphans)} start(s) from a run {where} (sweep {first} first)")
+        first = ", ".join(sorted({p.regime for p in orphans.values()}))
+        raise ValueError(f"regimes: {', '.join(s.name for s in orphans)} start(s) from a run {where} "
+                         f"(sweep {first} first)")  # fmt: skip
 
 
 def _can_start(spec: RunSpec, out: Path, todo: list[RunSpec], running: dict) -> bool:
