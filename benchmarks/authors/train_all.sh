@@ -13,16 +13,19 @@ mkdir -p "$DIR/train_dir"
 for run in "srmt 1" "rmt 1" "empty 1" "srmt 2" "rmt 2" "srmt 3" "rmt 3"; do
     set -- $run
     NAME=authors-sparse-$1-s$2
-    [ -f "$HERE/../../docs/results/authors/$NAME-test.json.gz" ] && { echo "$NAME: done"; continue; }
+    DONE=$HERE/../../docs/results/authors/$NAME-test.json.gz
+    [ -f "$DONE" ] && { echo "$NAME: done"; continue; }
     rc=0
     (
         flock -n 9 || exit 75
+        # Checked again under the lock: the other instance may have finished it since the check above.
+        [ -f "$DONE" ] && exit 76
         bash "$HERE/train.sh" "$1" "$2" "$DIR"
         bash "$HERE/finish.sh" "$NAME" "$DIR"
     ) 9>"$DIR/train_dir/$NAME.lock" || rc=$?
     case $rc in
         0) ;;
-        75) echo "$NAME: trained by another instance" ;;
+        75 | 76) echo "$NAME: trained by another instance" ;;
         *) exit "$rc" ;;
     esac
 done
