@@ -19,13 +19,13 @@ for run in "srmt 1" "rmt 1" "empty 1" "srmt 2" "rmt 2" "srmt 3" "rmt 3"; do
     (
         flock -n 9 || exit 75
         # Checked again under the lock: the other instance may have finished it since the check above.
-        [ -f "$DONE" ] && exit 76
+        [ -f "$DONE" ] && exit 75
         bash "$HERE/train.sh" "$1" "$2" "$DIR"
         bash "$HERE/finish.sh" "$NAME" "$DIR"
     ) 9>"$DIR/train_dir/$NAME.lock" || rc=$?
     case $rc in
         0) ;;
-        75 | 76) echo "$NAME: trained by another instance" ;;
+        75) echo "$NAME: trained by another instance" ;;
         *) exit "$rc" ;;
     esac
 done
