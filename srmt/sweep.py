@@ -466,8 +466,15 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
     summaries = sorted((out / "summary").glob("*.json")) if (out / "summary").exists() else []
     extra = [_from_name(p.stem) for p in summaries if p.stem not in known]
     specs = sorted([*specs, *extra], key=_table_order)
-    rows = ["| run | status | agent-steps | train wall | first eval CSR ≥ 0.9 at | test CSR | test ISR | test SoC |",
-            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    # A lifelong run has no CSR to reach: its columns are the best training-map throughput and the test's.
+    lifelong = bool(specs) and all(spec.regime in LIFELONG_REGIMES for spec in specs)
+    header = (
+        "| run | status | agent-steps | train wall | best training-map throughput | test throughput (all N) |"
+        if lifelong
+        else "| run | status | agent-steps | train wall | first eval CSR ≥ 0.9 at | test CSR | test ISR | test SoC |"
+    )
+    columns = header.count(" | ") + 1
+    rows = [header, "|" + "---|" * columns]
     done = 0
     for spec in specs:
         s = finished(out, spec)
@@ -476,17 +483,18 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
             parked = _parked_update(out / "inflight" / spec.name)
             if parked is not None:
                 status += f" (parked at update {parked:,})"
-            rows.append(f"| {spec.name} | {status} | | | | | | |")
+            rows.append(f"| {spec.name} | {status} |" + " |" * (columns - 2))
             continue
         done += 1
         stop = " (stopped early)" if s["stopped_early"] else ""
-        first = f"{s['first_train_map_csr_0.9_at']:,}" if s["first_train_map_csr_0.9_at"] is not None else "never"
         if "test_CSR" in s:
-            scores = f"{s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f}"
-        else:  # lifelong: throughput, in the first score column
-            scores = f"{scores_in_words(s)} | |"
-        rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {s['train_wall_s'] / 60:.1f} min | {first} "
-                    f"| {scores} |")  # fmt: skip
+            first = f"{s['first_train_map_csr_0.9_at']:,}" if s["first_train_map_csr_0.9_at"] is not None else "never"
+            scores = f"{first} | {s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f}"
+        else:
+            scores = f"{s['best_train_map_score'][0]:.3f} | {s['test_avg_throughput']:.3f}"
+            scores += "" if lifelong else " | |"
+        wall = f"{s['train_wall_s'] / 60:.1f} min"
+        rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {wall} | {scores} |")
     head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"
     path = out / "progress.md"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -252,13 +252,16 @@ def test_a_lifelong_run_reports_throughput_where_others_report_csr(tmp_path):
 
     bottleneck = {"test_CSR": 0.25, "test_ISR": 0.5}
     lifelong = {"stopped_early": False, "first_train_map_csr_0.9_at": None, "agent_steps": 100, "train_wall_s": 60.0,
-                "test_avg_throughput": 0.5742}  # fmt: skip
+                "test_avg_throughput": 0.5742, "best_train_map_score": [0.8125, 0.0]}  # fmt: skip
     assert scores_in_words(bottleneck) == "test CSR 0.250 ISR 0.500"
     assert scores_in_words(lifelong) == "throughput 0.574"
     (tmp_path / "summary").mkdir()
     (tmp_path / "summary" / "lifelong-follower-srmt-s1.json").write_text(json.dumps(lifelong))
-    table = write_progress(tmp_path, grid(["srmt"], ["follower"], [1], ["lifelong"])).read_text()
-    assert "| lifelong-follower-srmt-s1 | done | 100 | 1.0 min | never | throughput 0.574 | | |" in table
+    table = write_progress(tmp_path, grid(["srmt", "rmt"], ["follower"], [1], ["lifelong"])).read_text()
+    assert "| best training-map throughput | test throughput (all N) |\n|---|---|---|---|---|---|\n" in table
+    assert "| lifelong-follower-srmt-s1 | done | 100 | 1.0 min | 0.812 | 0.574 |\n" in table
+    assert "| lifelong-follower-rmt-s1 | to do | | | | |\n" in table  # as many cells as the header
+    assert "CSR" not in table  # a lifelong run has no CSR to reach
 
 
 def test_wall_clock_is_on_disk_while_the_run_goes_and_adds_up_over_resumptions(tmp_path):
