@@ -490,9 +490,10 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
         if "test_CSR" in s:
             first = f"{s['first_train_map_csr_0.9_at']:,}" if s["first_train_map_csr_0.9_at"] is not None else "never"
             scores = f"{first} | {s['test_CSR']:.3f} | {s['test_ISR']:.3f} | {s['test_SoC']:.0f}"
-        else:
+        elif lifelong:
             scores = f"{s['best_train_map_score'][0]:.3f} | {s['test_avg_throughput']:.3f}"
-            scores += "" if lifelong else " | |"
+        else:  # a lifelong run among CSR runs: its throughput in words, under test CSR
+            scores = f"— | {scores_in_words(s)} | |"
         wall = f"{s['train_wall_s'] / 60:.1f} min"
         rows.append(f"| {spec.name} | done{stop} | {s['agent_steps']:,} | {wall} | {scores} |")
     head = f"# Sweep progress\n\n{done} of {len(specs)} runs finished.\n\n"

@@ -262,6 +262,8 @@ def test_a_lifelong_run_reports_throughput_where_others_report_csr(tmp_path):
     assert "| lifelong-follower-srmt-s1 | done | 100 | 1.0 min | 0.812 | 0.574 |\n" in table
     assert "| lifelong-follower-rmt-s1 | to do | | | | |\n" in table  # as many cells as the header
     assert "CSR" not in table  # a lifelong run has no CSR to reach
+    mixed = write_progress(tmp_path, grid(["srmt"], ["follower"], [1], ["lifelong", "ours"])).read_text()
+    assert "| lifelong-follower-srmt-s1 | done | 100 | 1.0 min | — | throughput 0.574 | | |\n" in mixed
 
 
 def test_wall_clock_is_on_disk_while_the_run_goes_and_adds_up_over_resumptions(tmp_path):

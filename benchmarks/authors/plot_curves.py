@@ -53,7 +53,7 @@ def main(out: str = "docs/authors_curves.png") -> None:
             for seed in (1, 2, 3):
                 curve = our_curve(folder, regime, core, seed)
                 if curve is not None:
-                    ax.plot(*curve, color=colour, lw=1, alpha=0.8, label=label if seed == 1 else None)
+                    ax.plot(*curve, color=colour, lw=1, alpha=0.8, label=label)  # the legend keeps one per label
         for seed, style in zip((1, 2, 3), ("-", "--", ":")):
             curve = their_curve(core, seed)
             if curve is not None:
