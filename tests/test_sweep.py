@@ -10,6 +10,7 @@ import sys
 import time
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from conftest import srmt
 
@@ -213,6 +214,24 @@ def test_curves_command_plots_summaries_and_refuses_other_files(tmp_path):
     (tmp_path / "records.json").write_text("[]")
     bad = srmt("curves", "records.json", "--out", "fig", cwd=tmp_path)
     assert bad.returncode != 0 and "not a sweep run summary" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_curves_place_a_fine_tuning_run_after_the_run_it_starts_from():
+    from srmt.eval.plots import run_curves
+
+    def summary(name, algorithm, steps, values, **extra):
+        curve = {"agent_steps": steps, "throughput": values}
+        return {"name": name, "reward": "follower", "algorithm": algorithm, "agent_steps": steps[-1],
+                "train_map_curve": curve, **extra}  # fmt: skip
+
+    imitation = summary("im-s1", "SRMT-im", [100, 200], [0.25, 0.5])
+    tuned = summary("ppo-s1", "SRMT-ppo", [1000, 2000], [0.75, None], starts_from="im-s1")
+    orphan = summary("ppo-s2", "SRMT-ppo", [1000, 2000], [0.5, 1.0], starts_from="im-s2")  # its start not given
+    curves = run_curves([imitation, tuned, orphan], "throughput")
+    assert curves[("follower", "SRMT-im")] == [([100, 200], [0.25, 0.5])]
+    (steps, values), (orphan_steps, _) = curves[("follower", "SRMT-ppo")]
+    assert steps == [1200, 2200] and values[0] == 0.75 and np.isnan(values[1])  # null: a gap, not a zero
+    assert orphan_steps == [1000, 2000]
 
 
 def test_a_parked_run_resumes_on_a_machine_without_its_run_folder(tmp_path):

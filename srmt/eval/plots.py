@@ -9,6 +9,7 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import EngFormatter  # noqa: E402
 
 from .results import axis_of, summarize, tables  # noqa: E402
 
@@ -101,43 +102,77 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
 EVALUATED = ("CSR", "ISR", "throughput")  # the curves' evaluated metrics; entropy and lr come from training
 
 
+def run_curves(summaries: list[dict], metric: str) -> dict[tuple[str, str], list[tuple[list[int], list[float]]]]:
+    """Per (reward, method), each run's training-map ``metric`` as (agent-steps, values), a missing value
+    (JSON null) as NaN. A fine-tuning run (its summary's ``starts_from``) whose starting run is among
+    ``summaries`` is placed after it: its agent-steps count from the end of the starting run's, so the
+    imitation that labelled the first samples and the PPO that followed read along one axis."""
+    by_name = {s["name"]: s for s in summaries if "name" in s}
+    curves: dict[tuple[str, str], list[tuple[list[int], list[float]]]] = {}
+    for s in summaries:
+        curve = s.get("train_map_curve", {})
+        if not curve.get(metric):
+            continue
+        start = by_name.get(s.get("starts_from", ""))
+        offset = start.get("agent_steps", 0) if start is not None else 0
+        steps = [offset + a for a in curve["agent_steps"]]
+        values = [np.nan if v is None else v for v in curve[metric]]
+        curves.setdefault((s["reward"], s["algorithm"]), []).append((steps, values))
+    return curves
+
+
 def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR") -> list[Path]:
     """Training-map ``metric`` against agent-steps from sweep summaries (their ``train_map_curve``):
     one panel per reward, per method a thin line for every seed and a thick one for the mean over the
-    seeds. A run that stopped early keeps its last value to the longest run's end (the early-stopping
-    rule ends a run only once it is solved), so the mean is over the same seeds at every step."""
+    seeds, straight between evaluations (``run_curves``: a fine-tuning run after the run it starts from).
+    A run that stopped early keeps its last value to the end of its method's longest run (the
+    early-stopping rule ends a run only once it is solved), so the mean is over the same seeds at every
+    step."""
     import warnings
 
-    import numpy as np
-
-    runs = [s for s in summaries if s.get("train_map_curve", {}).get(metric)]
-    if not runs:
+    curves = run_curves(summaries, metric)
+    if not curves:
         raise ValueError(f"curves: no summary holds a training-map {metric} curve")
-    rewards = sorted({s["reward"] for s in runs})
-    fig, axes = plt.subplots(1, len(rewards), figsize=(4.6 * len(rewards), 3.6), squeeze=False)
-    end = max(s["train_map_curve"]["agent_steps"][-1] for s in runs)
-    grid = np.linspace(0, end, 200)
+    rewards = sorted({reward for reward, _ in curves})
+    below = max(sum(r == reward for r, _ in curves) for reward in rewards) > 4  # the legend, where it hides nothing
+    fig, axes = plt.subplots(1, len(rewards), figsize=(5.2 * len(rewards), 5.4 if below else 3.6), squeeze=False)
+    first = min(steps[0] for runs in curves.values() for steps, _ in runs)
+    end = max(steps[-1] for runs in curves.values() for steps, _ in runs)
+    grid = np.linspace(first, end, 200)
+    # a fine-tuning method in the colour of the method it starts from, so each core reads as one line
+    by_name = {s["name"]: s for s in summaries if "name" in s}
+    parent = {s["algorithm"]: by_name[s["starts_from"]]["algorithm"] for s in summaries
+              if s.get("starts_from") in by_name}  # fmt: skip
     for ax, reward in zip(axes[0], rewards):
-        for method in sorted({s["algorithm"] for s in runs if s["reward"] == reward}):
-            seeds = [s["train_map_curve"] for s in runs if s["reward"] == reward and s["algorithm"] == method]
-            # the value of the latest evaluation at or before each grid step (none before the first)
-            values = [[np.nan if v is None else v for v in c[metric]] for c in seeds]  # None: not logged
-            held = [np.array([np.nan, *v])[np.searchsorted(c["agent_steps"], grid, side="right")]
-                    for c, v in zip(seeds, values)]  # fmt: skip
+        colours: dict[str, str] = {}
+        methods = sorted((m for r, m in curves if r == reward), key=lambda m: (m in parent, m))  # parents first
+        for method in methods:
+            runs = curves[(reward, method)]
+            # straight between evaluations, a gap before a run's first one, its last value held after its end
+            # up to the end of this method's longest run (not across a fine-tuning run that follows it)
+            method_end = max(steps[-1] for steps, _ in runs)
+            held = [np.where((grid < steps[0]) | (grid > method_end), np.nan, np.interp(grid, steps, values))
+                    for steps, values in runs]  # fmt: skip
             with warnings.catch_warnings():  # steps before any seed's first evaluation: a gap, not a warning
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(held, axis=0)
-            (line,) = ax.plot(grid, mean, lw=2, label=f"{method} ({len(seeds)})")
+            style = dict(color=colours[parent[method]], ls="--") if colours.get(parent.get(method)) else {}
+            (line,) = ax.plot(grid, mean, lw=2, label=f"{method} ({len(runs)})", **style)
+            colours[method] = line.get_color()
             for h in held:
-                ax.plot(grid, h, lw=0.6, alpha=0.35, color=line.get_color())
+                ax.plot(grid, h, lw=0.6, alpha=0.35, color=line.get_color(), ls=style.get("ls", "-"))
         ax.set_title(f"reward {reward}")
-        ax.set_xlabel("agent-steps")
+        ax.set_xlabel("agent-steps (fine-tuning after the run it starts from)" if parent else "agent-steps")
+        ax.xaxis.set_major_formatter(EngFormatter())  # 2M, not 0.2 with "1e7" at the corner
         if metric in ("CSR", "ISR"):
             ax.set_ylim(-0.03, 1.03)
         if metric == "lr":
             ax.set_yscale("log")
         ax.set_ylabel(f"training-map {metric}" if metric in EVALUATED else f"{metric} (training)")
-        ax.legend(fontsize=7)
+        if below:
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
+        else:
+            ax.legend(fontsize=7)
     what = f"Training-map {metric}" if metric in EVALUATED else f"Policy {metric}"
     fig.suptitle(f"{what} during training, at each training-map evaluation (thin lines: seeds)")
     fig.tight_layout(rect=(0, 0, 1, 0.92))
