@@ -483,6 +483,7 @@ def _sweep(args: argparse.Namespace) -> int:
         check_prerequisites,
         estimate,
         finished,
+        finished_speeds,
         grid,
         regime_config,
         run_sweep,
@@ -512,14 +513,19 @@ def _sweep(args: argparse.Namespace) -> int:
     check_prerequisites(specs, out, ordered=args.executor == "local")  # dask starts runs in no order
 
     def tell_duration(runs) -> None:
-        # Measuring takes a few seconds per configuration: say so first, so the wait is not silent.
-        kinds = {(s.regime, s.core): regime_config(s, total).algo for s in runs}
-        rounds = sum(algo == "imitation" for algo in kinds.values())
-        more = f", and a minute or two for each of its {rounds} imitation configuration(s)" if rounds else ""
-        print(f"measuring the training speed of {len(kinds)} configuration(s), about {4 * (len(kinds) - rounds)} s"
-              f"{more} ...", flush=True)  # fmt: skip
-        est = estimate(runs, args.jobs, total)
-        speeds = ", ".join(f"{k} {v:,}/s" for k, v in est["speeds"].items())
+        # A configuration with finished runs in --out keeps their speed; the others are measured, which
+        # takes a few seconds each (minutes for imitation): say so first, so the wait is not silent.
+        known = finished_speeds(out, specs)
+        kinds = {(s.regime, s.core): regime_config(s, total).algo for s in runs if (s.regime, s.core) not in known}
+        if kinds:
+            rounds = sum(algo == "imitation" for algo in kinds.values())
+            more = f", and a minute or two for each of its {rounds} imitation configuration(s)" if rounds else ""
+            print(f"measuring the training speed of {len(kinds)} configuration(s), about "
+                  f"{4 * (len(kinds) - rounds)} s{more} ...", flush=True)  # fmt: skip
+        est = estimate(runs, args.jobs, total, known=known)
+        measured = {f"{regime}/{core}" for regime, core in known}
+        speeds = ", ".join(f"{k} {v:,}/s" + (" (its finished runs)" if k in measured else "")
+                           for k, v in est["speeds"].items())  # fmt: skip
         budgets = sorted({regime_config(s, total).total_steps for s in runs})  # regimes have their own
         steps = f"{budgets[0]:,}" if len(budgets) == 1 else f"{budgets[0]:,} to {budgets[-1]:,}"
         print(f"{len(runs)} runs of up to {steps} agent-steps, {args.jobs} at a time; training speeds: {speeds}")

@@ -704,16 +704,35 @@ def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[P
     return written
 
 
-def estimate(specs: list[RunSpec], jobs: int, total_steps: int | None, seconds: float = 1.5) -> dict[str, float]:
+def finished_speeds(out: Path, specs: list[RunSpec]) -> dict[tuple[str, str], float]:
+    """Agent-steps/s of each (regime, core) of ``specs`` that has finished runs in ``out``: their agent-steps
+    over their training wall time (training-map evaluations included, the test not), the mean over
+    those runs. A resumed sweep's estimate reads these instead of measuring again (minutes for imitation)."""
+    seen: dict[tuple[str, str], list[float]] = {}
+    for spec in specs:
+        summary = finished(out, spec)
+        if summary and summary.get("train_wall_s", 0) > 0 and summary.get("agent_steps", 0) > 0:
+            seen.setdefault((spec.regime, spec.core), []).append(summary["agent_steps"] / summary["train_wall_s"])
+    return {key: sum(v) / len(v) for key, v in seen.items()}
+
+
+def estimate(
+    specs: list[RunSpec],
+    jobs: int,
+    total_steps: int | None,
+    seconds: float = 1.5,
+    known: dict[tuple[str, str], float] | None = None,
+) -> dict[str, float]:
     """Agent-steps/s of each distinct (regime config, core), measured like ``srmt bench train`` at the
-    per-job thread count, and the grid's time if no run stops early (an upper bound)."""
+    per-job thread count unless ``known`` (``finished_speeds``) has it, and the grid's time if no run stops
+    early (an upper bound)."""
     import tempfile
 
     from .threads import threads_per_job
     from .training import make_run
 
     threads = threads_per_job(jobs)
-    speeds: dict[tuple[str, str], float] = {}
+    speeds: dict[tuple[str, str], float] = dict(known or {})
     for spec in specs:
         key = (spec.regime, spec.core)
         if key in speeds:

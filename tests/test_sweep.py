@@ -90,6 +90,17 @@ def test_dry_run_prints_the_grid_and_an_estimate(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_estimate_reads_the_speed_of_finished_runs_instead_of_measuring_them(tmp_path):
+    (tmp_path / "out" / "summary").mkdir(parents=True)
+    summary = {"agent_steps": 25600, "train_wall_s": 2.0}  # 12,800 agent-steps/s: no measurement gives that
+    (tmp_path / "out" / "summary" / "smoke-sparse-gru-s1.json").write_text(json.dumps(summary))
+    proc = srmt(*SWEEP, "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "smoke/gru 12,800/s (its finished runs)" in proc.stdout
+    assert "measuring the training speed of 1 configuration(s)" in proc.stdout  # srmt only
+    assert "smoke/srmt" in proc.stdout and "smoke/srmt 12,800" not in proc.stdout
+
+
 def test_killed_sweep_finishes_on_rerun_without_redoing_finished_runs(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "srmt", *SWEEP], cwd=tmp_path, stderr=subprocess.PIPE, text=True)
     summaries = tmp_path / "out" / "summary"
