@@ -38,7 +38,10 @@ def assert_refused(args: list[str], message: str, cwd: Path) -> subprocess.Compl
 def pytest_configure(config) -> None:
     # torch's one-thread-per-core default spins beside any other busy process (another job of the CI machine,
     # a training run): 30 Bottleneck episodes took 2.5 s instead of 0.2 s. The tests' own torch work adapts
-    # to the load as srmt's commands do.
-    from srmt.threads import set_threads
+    # to the load as srmt's commands do; under pytest-xdist each worker takes its share of the cores.
+    import os
 
-    set_threads(0)
+    from srmt.threads import set_threads, threads_per_job
+
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    set_threads(threads_per_job(workers) if workers > 1 else 0)
