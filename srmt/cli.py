@@ -523,8 +523,8 @@ def _sweep(args: argparse.Namespace) -> int:
             print(f"measuring the training speed of {len(kinds)} configuration(s), about "
                   f"{4 * (len(kinds) - rounds)} s{more} ...", flush=True)  # fmt: skip
         est = estimate(runs, args.jobs, total, known=known)
-        measured = {f"{regime}/{core}" for regime, core in known}
-        speeds = ", ".join(f"{k} {v:,}/s" + (" (its finished runs)" if k in measured else "")
+        from_runs = {f"{regime}/{core}" for regime, core in known}
+        speeds = ", ".join(f"{k} {v:,}/s" + (" (its finished runs)" if k in from_runs else "")
                            for k, v in est["speeds"].items())  # fmt: skip
         budgets = sorted({regime_config(s, total).total_steps for s in runs})  # regimes have their own
         steps = f"{budgets[0]:,}" if len(budgets) == 1 else f"{budgets[0]:,} to {budgets[-1]:,}"

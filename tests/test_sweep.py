@@ -238,7 +238,8 @@ def test_curves_place_a_fine_tuning_run_after_the_run_it_starts_from():
     imitation = summary("im-s1", "SRMT-im", [100, 200], [0.25, 0.5])
     tuned = summary("ppo-s1", "SRMT-ppo", [1000, 2000], [0.75, None], starts_from="im-s1")
     orphan = summary("ppo-s2", "SRMT-ppo", [1000, 2000], [0.5, 1.0], starts_from="im-s2")  # its start not given
-    curves = run_curves([imitation, tuned, orphan], "throughput")
+    curves, parent = run_curves([imitation, tuned, orphan], "throughput")
+    assert parent == {"SRMT-ppo": "SRMT-im"}
     assert curves[("follower", "SRMT-im")] == [([100, 200], [0.25, 0.5])]
     (steps, values), (orphan_steps, _) = curves[("follower", "SRMT-ppo")]
     assert steps == [1200, 2200] and values[0] == 0.75 and np.isnan(values[1])  # null: a gap, not a zero

@@ -102,23 +102,29 @@ def generalisation(records: list[dict], out: str | Path) -> list[Path]:
 EVALUATED = ("CSR", "ISR", "throughput")  # the curves' evaluated metrics; entropy and lr come from training
 
 
-def run_curves(summaries: list[dict], metric: str) -> dict[tuple[str, str], list[tuple[list[int], list[float]]]]:
+def run_curves(
+    summaries: list[dict], metric: str
+) -> tuple[dict[tuple[str, str], list[tuple[list[int], list[float]]]], dict[str, str]]:
     """Per (reward, method), each run's training-map ``metric`` as (agent-steps, values), a missing value
-    (JSON null) as NaN. A fine-tuning run (its summary's ``starts_from``) whose starting run is among
-    ``summaries`` is placed after it: its agent-steps count from the end of the starting run's, so the
-    imitation that labelled the first samples and the PPO that followed read along one axis."""
+    (JSON null) as NaN; and per fine-tuning method, the method it starts from. A fine-tuning run (its
+    summary's ``starts_from``) whose starting run is among ``summaries`` is placed after it: its
+    agent-steps count from the end of the starting run's, so the imitation that labelled the first
+    samples and the PPO that followed read along one axis."""
     by_name = {s["name"]: s for s in summaries if "name" in s}
     curves: dict[tuple[str, str], list[tuple[list[int], list[float]]]] = {}
+    parent: dict[str, str] = {}
     for s in summaries:
+        start = by_name.get(s.get("starts_from", ""))
+        if start is not None:
+            parent[s["algorithm"]] = start["algorithm"]
         curve = s.get("train_map_curve", {})
         if not curve.get(metric):
             continue
-        start = by_name.get(s.get("starts_from", ""))
         offset = start.get("agent_steps", 0) if start is not None else 0
         steps = [offset + a for a in curve["agent_steps"]]
         values = [np.nan if v is None else v for v in curve[metric]]
         curves.setdefault((s["reward"], s["algorithm"]), []).append((steps, values))
-    return curves
+    return curves, parent
 
 
 def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR") -> list[Path]:
@@ -130,7 +136,7 @@ def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR")
     step."""
     import warnings
 
-    curves = run_curves(summaries, metric)
+    curves, parent = run_curves(summaries, metric)  # parent: a fine-tuning method drawn in its start's colour
     if not curves:
         raise ValueError(f"curves: no summary holds a training-map {metric} curve")
     rewards = sorted({reward for reward, _ in curves})
@@ -139,10 +145,6 @@ def learning_curves(summaries: list[dict], out: str | Path, metric: str = "CSR")
     first = min(steps[0] for runs in curves.values() for steps, _ in runs)
     end = max(steps[-1] for runs in curves.values() for steps, _ in runs)
     grid = np.linspace(first, end, 200)
-    # a fine-tuning method in the colour of the method it starts from, so each core reads as one line
-    by_name = {s["name"]: s for s in summaries if "name" in s}
-    parent = {s["algorithm"]: by_name[s["starts_from"]]["algorithm"] for s in summaries
-              if s.get("starts_from") in by_name}  # fmt: skip
     for ax, reward in zip(axes[0], rewards):
         colours: dict[str, str] = {}
         methods = sorted((m for r, m in curves if r == reward), key=lambda m: (m in parent, m))  # parents first
