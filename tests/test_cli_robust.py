@@ -16,7 +16,9 @@ import torch
 from conftest import ROOT, assert_refused, srmt
 
 CHECKPOINT = ROOT / "checkpoints" / "srmt-sparse-seed1.pt"
-SMOKE = ["train", "--preset", "smoke", "--log-every", "10", "--checkpoint-every", "100"]
+# 60 updates, a log row every 5 and a checkpoint every 40: short enough to train twice per test
+SMOKE = ["train", "--preset", "smoke", "--total-steps", str(64 * 8 * 60), "--log-every", "5",
+         "--checkpoint-every", "40"]  # fmt: skip
 
 
 def record(metrics: dict, length: int = 5, seed: int = 0, algorithm: str = "SRMT") -> dict:
@@ -102,7 +104,7 @@ def test_force_replaces_a_run_folder_with_logs_only(tmp_path):
     proc = srmt(*SMOKE, "--total-steps", "5120", "--out", "logs_only", "--force", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     updates = [json.loads(line)["update"] for line in (tmp_path / "logs_only" / "log.jsonl").read_text().splitlines()]
-    assert updates == [10]  # the old log line is gone, the new run's only record remains
+    assert updates == [5, 10]  # the old log line is gone, the new run's only record remains
 
 
 def tensorboard_steps(tb: Path) -> list[int]:
@@ -141,11 +143,11 @@ def test_signal_writes_a_checkpoint_and_resume_continues_with_consistent_logs(tm
     ckpts = sorted((tmp_path / "run" / "checkpoints").glob("ckpt_*.pt"))
     assert ckpts, "no checkpoint written at the signal"
     stopped_at = int(ckpts[-1].stem.split("_")[1])
-    assert stopped_at % 100 != 0  # written at the signal, not a periodic one
+    assert stopped_at % 40 != 0  # written at the signal, not a periodic one
     resumed = srmt("train", "--out", "run", "--resume", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
     updates = assert_logs_consistent(tmp_path / "run")
-    assert stopped_at in updates and updates[-1] == 300
+    assert stopped_at in updates and updates[-1] == 60
 
 
 def test_kill_9_then_resume_drops_the_replayed_rows(tmp_path):
@@ -153,28 +155,28 @@ def test_kill_9_then_resume_drops_the_replayed_rows(tmp_path):
                             stderr=subprocess.DEVNULL)  # fmt: skip
     log = tmp_path / "run" / "log.jsonl"
     deadline = time.time() + 120
-    while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) >= 13):
-        time.sleep(0.2)  # past the checkpoint at update 100 and on to ~130
+    while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) >= 9):
+        time.sleep(0.2)  # past the checkpoint at update 40 and on to ~45
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     logged = [json.loads(line)["update"] for line in log.read_text().splitlines()]
-    assert max(logged) > 100
+    assert max(logged) > 40
     resumed = srmt("train", "--out", "run", "--resume", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
-    assert assert_logs_consistent(tmp_path / "run")[-1] == 300
+    assert assert_logs_consistent(tmp_path / "run")[-1] == 60
 
 
 def test_corrupt_newest_checkpoint_resumes_from_the_previous_one(tmp_path):
-    proc = srmt(*SMOKE, "--total-steps", str(64 * 8 * 200), "--out", "run", cwd=tmp_path)
+    proc = srmt(*SMOKE, "--total-steps", str(64 * 8 * 80), "--out", "run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     ckpt_dir = tmp_path / "run" / "checkpoints"
     newest = sorted(ckpt_dir.glob("ckpt_*.pt"))[-1]
     newest.write_bytes(newest.read_bytes()[:100])  # truncated, as by a full disk
     (ckpt_dir / "ckpt_000000000999.tmp").write_bytes(b"half")  # a write a kill interrupted
-    resumed = srmt("train", "--out", "run", "--resume", "--total-steps", str(64 * 8 * 250), cwd=tmp_path)
+    resumed = srmt("train", "--out", "run", "--resume", "--total-steps", str(64 * 8 * 100), cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
-    assert "warning" in resumed.stderr and "ckpt_000000000200.pt" in resumed.stderr
+    assert "warning" in resumed.stderr and "ckpt_000000000080.pt" in resumed.stderr
     assert not list(ckpt_dir.glob("*.tmp"))
-    assert (ckpt_dir / "ckpt_000000000200.pt.corrupt").exists()
+    assert (ckpt_dir / "ckpt_000000000080.pt.corrupt").exists()
     updates = assert_logs_consistent(tmp_path / "run")
-    assert updates[-1] == 250 and 110 in updates and 200 not in updates[updates.index(100) + 1 : updates.index(110)]
+    assert updates[-1] == 100 and 45 in updates and 80 not in updates[updates.index(40) + 1 : updates.index(45)]

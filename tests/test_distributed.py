@@ -61,7 +61,8 @@ def test_sharded_evaluation_writes_the_one_process_records(tmp_path):
 
 
 def test_killed_distributed_run_resumes_from_its_checkpoint(tmp_path):
-    cmd = [*TORCHRUN, "train", "--preset", "smoke", "--out", "run", "--log-every", "10"]
+    cmd = [*TORCHRUN, "train", "--preset", "smoke", "--out", "run", "--total-steps", str(64 * 8 * 60),
+           "--log-every", "5", "--checkpoint-every", "40"]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=tmp_path, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     log = tmp_path / "run" / "log.jsonl"
     deadline = time.time() + 120
@@ -71,11 +72,11 @@ def test_killed_distributed_run_resumes_from_its_checkpoint(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert "srmt: stopped by SIGTERM" in err and "torchrun --nproc-per-node 2 srmt train --out run --resume" in err
     stopped = load_checkpoint(tmp_path / "run")["update"]
-    assert stopped % 100 != 0
+    assert stopped % 40 != 0  # written at the signal, not a periodic one
     resumed = run([*TORCHRUN, "train", "--out", "run", "--resume"], tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     updates = [json.loads(line)["update"] for line in log.read_text().splitlines()]
-    assert updates == sorted(set(updates)) and stopped in updates and updates[-1] == 300
+    assert updates == sorted(set(updates)) and stopped in updates and updates[-1] == 60
 
 
 def _diverging_worker(rank: int, port: int, out: str) -> None:

@@ -316,10 +316,12 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
 
 
 def test_train_and_eval_cli_take_mamba(tmp_path):
-    proc = srmt(
-        "train", "--preset", "mamba-smoke", "--total-steps", "2880", "--out", "run", "--threads", "1", cwd=tmp_path
-    )
+    # 10 updates of 96 environment steps, training rounds from the third (min_buffer 200): the CLI, not learning
+    proc = srmt("train", "--preset", "mamba-smoke", "--total-steps", "960", "--log-every", "10", "--out", "run",
+                "--threads", "1", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+    logged = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert logged[-1]["update"] == 10 and any(k.startswith("losses/") for k in logged[-1])
     proc = srmt("eval", "--checkpoint", "run", "--lengths", "3", "--out", "res.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     records = json.loads((tmp_path / "res.json").read_text())

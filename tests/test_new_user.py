@@ -159,24 +159,26 @@ def test_eval_narrows_a_suite_to_agents_and_maps(tmp_path):
 
 
 def test_interrupted_eval_keeps_the_finished_episodes(tmp_path):
-    """Ctrl-C during the second of two passes: the previous results file stays as it was, and the
-    finished episodes (the whole first pass, some of the second) are kept beside it."""
+    """Ctrl-C during the second of two passes (40 episodes each, corridors of 50-300 cells): the previous
+    results file stays as it was, and the finished episodes (the whole first pass, some of the second) are
+    kept beside it."""
     (tmp_path / "r.json").write_text("[]")
     # SIGINT back to its default in the child: a test run started in the background of a script inherits
     # SIGINT ignored, and Python then never turns it into KeyboardInterrupt (seen in a CI run).
     proc = subprocess.Popen([sys.executable, "-m", "srmt", "eval", "--checkpoint", str(SPARSE), str(SPARSE),
-                             "--out", "r.json"], cwd=tmp_path, stderr=subprocess.PIPE, text=True,
+                             "--lengths", "50,100,200,300", "--out", "r.json"], cwd=tmp_path,
+                            stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     seen, deadline = "", time.time() + 600
-    while "580 episodes in" not in seen and time.time() < deadline and proc.poll() is None:
+    while "40 episodes in" not in seen and time.time() < deadline and proc.poll() is None:
         seen += proc.stderr.read(1)  # the first pass is done; the second runs as long
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in seen + err
     assert (tmp_path / "r.json").read_text() == "[]" and not list(tmp_path.glob("*.tmp"))
     kept = json.loads((tmp_path / "r.partial.json").read_text())
-    assert 580 <= len(kept) < 1160 and "finished episodes are in r.partial.json" in err
-    assert len({(r["env_grid_search"]["corridor_length"], r["env_grid_search"]["seed"]) for r in kept[:580]}) == 580
+    assert 40 <= len(kept) < 80 and "finished episodes are in r.partial.json" in err
+    assert len({(r["env_grid_search"]["corridor_length"], r["env_grid_search"]["seed"]) for r in kept[:40]}) == 40
 
 
 def test_sweep_dry_run_speaks_before_it_measures(tmp_path):

@@ -20,7 +20,7 @@ from srmt.models.config import MODEL_SIZES
 from srmt.sweep import RunSpec, grid, regime_config
 
 SWEEP = ["sweep", "--regimes", "smoke", "--cores", "srmt,gru", "--rewards", "sparse", "--seeds", "1,2", "--jobs", "2",
-         "--out", "out", "--work", "work", "--total-steps", "25600"]  # fmt: skip
+         "--out", "out", "--work", "work", "--total-steps", "10240"]  # fmt: skip
 
 
 def test_grid_order_completes_a_comparison_per_stretch():
@@ -86,7 +86,7 @@ def test_dry_run_prints_the_grid_and_an_estimate(tmp_path):
     proc = srmt(*SWEEP, "--dry-run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "smoke-sparse-gru-s2" in proc.stdout and "estimated total:" in proc.stdout
-    assert "4 runs of up to 25,600 agent-steps" in proc.stdout
+    assert "4 runs of up to 10,240 agent-steps" in proc.stdout
     assert not (tmp_path / "out").exists()
 
 
@@ -121,7 +121,7 @@ def test_killed_sweep_finishes_on_rerun_without_redoing_finished_runs(tmp_path):
     for name in done:
         records = load_json(tmp_path / "out" / "records" / f"{name}.gz")  # compressed: records/<run>.json.gz
         assert len(records) == 20 and {r["regime"] for r in records} == {"smoke"}
-        assert json.loads(done[name])["agent_steps"] == 25600
+        assert json.loads(done[name])["agent_steps"] == 10240
     assert "4 of 4 runs finished" in (tmp_path / "out" / "progress.md").read_text()
 
 
@@ -403,7 +403,7 @@ def test_a_sweep_on_a_dask_cluster_gives_the_records_of_a_local_sweep(tmp_path):
     from srmt.checkpoint import load_checkpoint
 
     args = ["sweep", "--regimes", "smoke", "--cores", "gru", "--rewards", "sparse", "--seeds", "2",
-            "--total-steps", "12800", "--threads", "1"]  # fmt: skip
+            "--total-steps", "5120", "--threads", "1"]  # fmt: skip
     local = srmt(*args, "--jobs", "2", "--out", "local", "--work", "wl", cwd=tmp_path)
     assert local.returncode == 0, local.stderr
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
@@ -417,7 +417,7 @@ def test_a_sweep_on_a_dask_cluster_gives_the_records_of_a_local_sweep(tmp_path):
         ours, theirs = (load_json(tmp_path / d / "records" / f"{name}.json.gz") for d in ("local", "dask"))
         assert len(ours) == 20 and ours == theirs
         a, b = (json.loads((tmp_path / d / "summary" / f"{name}.json").read_text()) for d in ("local", "dask"))
-        assert a["agent_steps"] == b["agent_steps"] == 12800
+        assert a["agent_steps"] == b["agent_steps"] == 5120
         assert a["train_map_curve"] == b["train_map_curve"]
         # the smoke runs score zero, so the trained weights are what shows that the two trained alike
         wa, wb = (load_checkpoint(tmp_path / d / "best" / f"{name}.pt")["model"] for d in ("local", "dask"))

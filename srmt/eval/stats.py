@@ -5,7 +5,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import stats
+
+# scipy.stats is imported where a test needs it, not here: it takes seconds to import, and every `srmt eval`
+# and sweep run imports this module to write its records before any interval is asked for
 
 
 def mean_ci(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
@@ -16,6 +18,8 @@ def mean_ci(values: Sequence[float], confidence: float = 0.95) -> tuple[float, f
     m = float(x.mean())
     if x.size == 1:
         return m, m, m
+    from scipy import stats
+
     half = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
     return m, m - half, m + half
 
@@ -39,5 +43,7 @@ def wilcoxon(a: Sequence[float], b: Sequence[float]) -> dict[str, float]:
     d = x - y
     if not np.any(d != 0):
         return {"statistic": 0.0, "pvalue": 1.0, "n": 0}
+    from scipy import stats
+
     res = stats.wilcoxon(x, y, zero_method="wilcox")
     return {"statistic": float(res.statistic), "pvalue": float(res.pvalue), "n": int(np.count_nonzero(d))}
