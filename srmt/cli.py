@@ -12,17 +12,9 @@ from .parsing import count, parse_list
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from . import bench
-    from .loop import resolve_device
-    from .threads import busy_load, set_threads
-
     if args.load < 0:
         raise ValueError(f"load: expected 0 or more busy processes, got {args.load}")
-    device = str(resolve_device(args.device))  # cuda on a CPU build: a clear error before any work
-    run = {"env": bench.run_env_bench, "models": bench.run_model_bench, "train": bench.run_train_bench,
-           "planner": bench.run_planner_bench, "torchrl": bench.run_torchrl_bench,
-           "expert": bench.run_expert_bench}[args.what]  # fmt: skip
-    kwargs = dict(seconds=args.seconds, device=device, as_json=args.json, load=args.load)
+    kwargs = dict(seconds=args.seconds, as_json=args.json, load=args.load)
     alone = ("env", "planner", "torchrl", "expert")  # no policy in these
     if args.what in alone and args.cores is not None:
         raise ValueError(f"cores: bench {args.what} measures no policy; --cores is for bench models and train")
@@ -37,6 +29,14 @@ def _bench(args: argparse.Namespace) -> int:
 
             preset(args.preset)  # an unknown name: the one-line error before any work
             kwargs["preset_name"] = args.preset
+    from . import bench  # torch: after the checks above, which then answer at once
+    from .loop import resolve_device
+    from .threads import busy_load, set_threads
+
+    kwargs["device"] = str(resolve_device(args.device))  # cuda on a CPU build: a clear error before any work
+    run = {"env": bench.run_env_bench, "models": bench.run_model_bench, "train": bench.run_train_bench,
+           "planner": bench.run_planner_bench, "torchrl": bench.run_torchrl_bench,
+           "expert": bench.run_expert_bench}[args.what]  # fmt: skip
     with busy_load(args.load):
         set_threads(args.threads)  # after the load started, so an adaptive count sees it
         run(**kwargs)
@@ -44,9 +44,9 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _cores(text: str | None) -> tuple[str, ...]:
-    from .models.cores import CORES
+    from .models.config import CORE_NAMES
 
-    return tuple(parse_list(text, "cores", valid=CORES)) if text is not None else tuple(CORES)
+    return tuple(parse_list(text, "cores", valid=CORE_NAMES)) if text is not None else CORE_NAMES
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -460,13 +460,13 @@ def _analyze_memory(args: argparse.Namespace) -> int:
 def _quickstart(args: argparse.Namespace) -> int:
     import time
 
+    check_writable(Path(args.out), "out")
+    start = time.perf_counter()
+    cores = _cores(args.cores)  # before the imports of torch below: an unknown core answers at once
     from .eval.suites import parse_lengths
     from .quickstart import quickstart
     from .tasks import QUICK_LENGTHS
 
-    check_writable(Path(args.out), "out")
-    start = time.perf_counter()
-    cores = _cores(args.cores)
     lengths = tuple(parse_lengths(args.lengths)) if args.lengths else QUICK_LENGTHS
     table = quickstart(args.out, steps=args.steps, cores=cores, lengths=lengths,
                        seed=args.seed, eval_every=args.eval_every)  # fmt: skip

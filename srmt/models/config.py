@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+# the cores by name, here without torch so that a command can refuse an unknown core before importing it
+CORE_NAMES = ("srmt", "rmt", "attention", "gru", "empty")
+
 
 @dataclass(frozen=True)
 class ModelConfig:

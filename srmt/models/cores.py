@@ -16,7 +16,7 @@ from torch import nn
 
 from . import memory_loop
 from .blocks import TransformerBlock
-from .config import ModelConfig
+from .config import CORE_NAMES, ModelConfig
 
 ATTN_MASKS = ("full", "causal")
 MEMORY_GRADS = ("through", "detach")
@@ -308,6 +308,7 @@ CORES = {
     "gru": GRUCore,
     "empty": EmptyCore,
 }
+assert tuple(CORES) == CORE_NAMES, "a core added here is named in models/config.py's CORE_NAMES too"
 
 
 def make_core(cfg: ModelConfig) -> Core:
