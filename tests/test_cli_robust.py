@@ -151,8 +151,8 @@ def test_signal_writes_a_checkpoint_and_resume_continues_with_consistent_logs(tm
 
 
 def test_kill_9_then_resume_drops_the_replayed_rows(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "srmt", *SMOKE, "--out", "run"], cwd=tmp_path,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "srmt", *SMOKE, "--total-steps", str(64 * 8 * 100), "--out", "run"],
+                            cwd=tmp_path, stderr=subprocess.DEVNULL)  # fmt: skip
     log = tmp_path / "run" / "log.jsonl"
     deadline = time.time() + 120
     while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) >= 9):
@@ -160,10 +160,10 @@ def test_kill_9_then_resume_drops_the_replayed_rows(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     logged = [json.loads(line)["update"] for line in log.read_text().splitlines()]
-    assert max(logged) > 40
+    assert 40 < max(logged) < 100  # killed between a checkpoint and the end
     resumed = srmt("train", "--out", "run", "--resume", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
-    assert assert_logs_consistent(tmp_path / "run")[-1] == 60
+    assert assert_logs_consistent(tmp_path / "run")[-1] == 100
 
 
 def test_corrupt_newest_checkpoint_resumes_from_the_previous_one(tmp_path):
