@@ -104,7 +104,7 @@ def test_force_replaces_a_run_folder_with_logs_only(tmp_path):
     proc = srmt(*SMOKE, "--total-steps", "5120", "--out", "logs_only", "--force", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     updates = [json.loads(line)["update"] for line in (tmp_path / "logs_only" / "log.jsonl").read_text().splitlines()]
-    assert updates == [5, 10]  # the old log line is gone, the new run's only record remains
+    assert updates == [5, 10]  # the old log line (update 10) is gone, only the new run's rows remain
 
 
 def tensorboard_steps(tb: Path) -> list[int]:
@@ -169,6 +169,7 @@ def test_kill_9_then_resume_drops_the_replayed_rows(tmp_path):
 def test_corrupt_newest_checkpoint_resumes_from_the_previous_one(tmp_path):
     proc = srmt(*SMOKE, "--total-steps", str(64 * 8 * 80), "--out", "run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
+    first_rows = (tmp_path / "run" / "log.jsonl").read_text().splitlines()
     ckpt_dir = tmp_path / "run" / "checkpoints"
     newest = sorted(ckpt_dir.glob("ckpt_*.pt"))[-1]
     newest.write_bytes(newest.read_bytes()[:100])  # truncated, as by a full disk
@@ -178,5 +179,8 @@ def test_corrupt_newest_checkpoint_resumes_from_the_previous_one(tmp_path):
     assert "warning" in resumed.stderr and "ckpt_000000000080.pt" in resumed.stderr
     assert not list(ckpt_dir.glob("*.tmp"))
     assert (ckpt_dir / "ckpt_000000000080.pt.corrupt").exists()
-    updates = assert_logs_consistent(tmp_path / "run")
-    assert updates[-1] == 100 and 45 in updates and 80 not in updates[updates.index(40) + 1 : updates.index(45)]
+    assert assert_logs_consistent(tmp_path / "run")[-1] == 100
+    rows = (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+    # resumed from update 40: its rows up to 40 kept, 45 on trained again (their wall-clock speed differs);
+    # a resume from 80 would have kept the first run's rows to 80
+    assert rows[:8] == first_rows[:8] and rows[8] != first_rows[8] and json.loads(rows[8])["update"] == 45

@@ -316,7 +316,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
 
 
 def test_train_and_eval_cli_take_mamba(tmp_path):
-    # 10 updates of 96 environment steps, training rounds from the third (min_buffer 200): the CLI, not learning
+    # 10 updates of 96 environment steps, past min_buffer (200) from the third; the CLI's path, not learning
     proc = srmt("train", "--preset", "mamba-smoke", "--total-steps", "960", "--log-every", "10", "--out", "run",
                 "--threads", "1", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr

@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-# scipy.stats is imported where a test needs it, not here: it takes seconds to import, and every `srmt eval`
-# and sweep run imports this module to write its records before any interval is asked for
+# scipy.stats is imported inside the two functions that use it, not here: it takes seconds to import, and every
+# `srmt eval` and sweep run imports this module to write its records before any interval is asked for
 
 
 def mean_ci(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
