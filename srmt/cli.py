@@ -197,6 +197,7 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.results import case_records, write_results
     from .eval.suites import narrow_cases, parse_indices, parse_lengths, suite_cases
     from .loop import resolve_device
+    from .models.policy import ActorCritic
     from .progress import progress_bar
     from .tasks import check_observation, check_policy_fits, suite_name
     from .training import policy_from_checkpoint
@@ -212,6 +213,8 @@ def _eval(args: argparse.Namespace) -> int:
         raise ValueError("eval: give --checkpoint RUN (one or more) or --scripted NAME")
     if args.backend == "pogema" and args.scripted:
         raise ValueError("backend: scripted baselines run on the srmt backend only")
+    if args.shield and (args.backend == "pogema" or not args.checkpoint):
+        raise ValueError("shield: shields the --checkpoint policies, on the srmt backend")
     check_writable(Path(args.out), "out", is_dir=False)  # before the episodes, not after
     from .threads import set_threads
 
@@ -235,8 +238,10 @@ def _eval(args: argparse.Namespace) -> int:
                     raise ValueError(f"observation: checkpoint {data['path']} cannot see it: {err}") from None
         check_policy_fits(cfg.task, cfg.model.obs_radius, [c.task for c in cases], f"checkpoint {data['path']}",
                           observation)  # fmt: skip
+        if args.shield and not isinstance(policy, ActorCritic):
+            raise ValueError(f"shield: checkpoint {data['path']} is not an actor-critic policy (PPO, imitation)")
         jobs.append((what, dict(policy=policy, cfg=cfg, checkpoint=data["path"], observation=observation,
-                                algorithm=args.algorithm)))  # fmt: skip
+                                algorithm=args.algorithm, shield=args.shield)))  # fmt: skip
     jobs += [(what, dict(scripted=what)) for what in args.scripted or []]
     records: list[dict] = []
     common = dict(suite=suite, greedy=args.greedy, backend=args.backend)
@@ -376,6 +381,8 @@ def _render(args: argparse.Namespace) -> int:
 
     if bool(args.checkpoint) == bool(args.scripted):
         raise ValueError("render: give exactly one of --checkpoint RUN or --scripted NAME")
+    if args.shield and not args.checkpoint:
+        raise ValueError("shield: shields a --checkpoint policy")
     if Path(args.out).suffix not in (".svg", ".gif"):
         raise ValueError(f"out: {args.out} must end in .svg or .gif")
     check_writable(Path(args.out), "out", is_dir=False)
@@ -392,11 +399,11 @@ def _render(args: argparse.Namespace) -> int:
         check_policy_fits(
             cfg.task, cfg.model.obs_radius, [task], f"checkpoint {args.checkpoint}", cfg.model.observation
         )
-        name = method_name(cfg)
+        name = method_name(cfg) + ("+CS-PIBT" if args.shield else "")
     with progress_bar(0, "render", unit="step") as bar:
         ep = render_episode(policy=policy, scripted=args.scripted, length=args.length, seed=args.seed,
                             map_text=map_text, max_steps=args.steps, greedy=args.greedy, progress=bar,
-                            agents=args.agents, suite=suite)  # fmt: skip
+                            agents=args.agents, suite=suite, shield=args.shield)  # fmt: skip
     task = f"crowd N={args.agents}" if args.agents > 2 else "bottleneck"
     where = args.map or f"{task} L={args.length} seed={args.seed}"
     if args.suite:
@@ -617,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         choices=list(SCRIPTED_NAMES),
         help="scripted baselines (pibt: the centralised planner PIBT, see srmt/scripted.py; pibt-ordered: its ties "
-        "by the move order, not drawn)",
+        "by the move order, not drawn; pibt-follower: each agent tries its Follower planner's waypoint first)",
     )
     ev.add_argument("--suite", help="bottleneck-test (the default) | bottleneck-train | bottleneck-quick | "
                     "bottleneck-shapes (unseen geometries, docs/shapes.png) | "
@@ -629,6 +636,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--maps", help="only these maps, e.g. 0-15 or 3,7 (lifelong: the validation map, warehouse: the "
                     "instance; Bottleneck: the test seed)")  # fmt: skip
     ev.add_argument("--greedy", action="store_true", help="most likely actions instead of sampling")
+    ev.add_argument("--shield", choices=["pibt"], help="carry the policies' choices out through CS-PIBT: PIBT takes "
+                    "each agent's ranking of its moves instead of its distances (a collision shield, not "
+                    "decentralised; records named CORE+CS-PIBT)")  # fmt: skip
     ev.add_argument("--observation", help="what the policies see instead of what they were trained on, e.g. "
                     "follower-plain (Follower's planner without congestion costs) for a follower policy")  # fmt: skip
     ev.add_argument("--torch-seed", type=int, default=0, help="seed of the per-episode sampling streams")
@@ -675,6 +685,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ren.add_argument("--steps", type=int, help="episode limit (default: 2L + 100, or 256 with --map)")
     ren.add_argument("--greedy", action="store_true")
+    ren.add_argument("--shield", choices=["pibt"], help="the policy's choices through CS-PIBT (see eval --shield)")
     ren.add_argument("--out", default="episode.svg", help="*.svg or *.gif")
     ren.set_defaults(func=_render)
     mem = sub.add_parser("analyze-memory", help="memory cosine distance against grid distance of the two agents")

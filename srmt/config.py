@@ -146,6 +146,13 @@ class TrainConfig:
             self.mamba.validate()
         if self.algo == "imitation":
             self.imitation.validate()
+            from .envs.observe import PLANNED
+
+            if self.imitation.expert == "pibt-follower" and self.model.observation not in PLANNED:
+                raise ValueError(
+                    f"expert: pibt-follower follows Follower's planner, which the "
+                    f"{self.model.observation!r} observation does not run; use --observation follower"
+                )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

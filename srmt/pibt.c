@@ -2,7 +2,9 @@
 // the same priority order, the same candidate order (distance to the goal, ties by a uniform draw from the
 // environment's numpy PCG64 stream, drawn in the same order; with ``random_ties`` 0 ties keep the move
 // order and nothing is drawn), the same recursion. The stream's state comes
-// in and goes back out, so the Python generator continues exactly where this step left it.
+// in and goes back out, so the Python generator continues exactly where this step left it. With ``pref``
+// (a learned policy's ranking of its five moves, CS-PIBT's collision shield) the candidates are ordered by
+// it instead of by distance, and nothing is drawn either.
 #include <stdint.h>
 #include <stdlib.h>
 
@@ -32,6 +34,7 @@ typedef struct {
     int64_t* target;         // (N,) next cell, -1 while unplanned
     int64_t* taken;          // (cells,) agent that claimed a cell, -1 if none
     int64_t* here;           // (cells,) agent standing on a cell, -1 if none
+    const double* pref;      // (N, 5) rank key of each move (lower first), or NULL: by distance
     Pcg rng;
     int random_ties;
 } Step;
@@ -46,8 +49,13 @@ static int plan(Step* s, int64_t i, int64_t asker) {
         int64_t c = cur + s->steps[k];
         if (!s->free[c]) continue;
         cells[n] = c;
-        d[n] = s->dist[i][c];
-        r[n] = s->random_ties ? next_double(&s->rng) : 0.0;
+        if (s->pref) {  // the key alone; a distance of 0 for every cell leaves the sort to it
+            d[n] = 0;
+            r[n] = s->pref[5 * i + k];
+        } else {
+            d[n] = s->dist[i][c];
+            r[n] = s->random_ties ? next_double(&s->rng) : 0.0;
+        }
         n++;
     }
     for (int a = 1; a < n; a++) {  // stable insertion sort by (distance, draw)
@@ -76,11 +84,12 @@ static int plan(Step* s, int64_t i, int64_t asker) {
 }
 
 // ``order``: the planned agents by falling priority (ties by index, as Python's stable sort). ``taken`` and
-// ``here`` come in filled with -1 and go back so; ``rng`` is {state_hi, state_lo, inc_hi, inc_lo}.
+// ``here`` come in filled with -1 and go back so; ``rng`` is {state_hi, state_lo, inc_hi, inc_lo}; ``pref``
+// (N, 5) or NULL.
 int pibt_step(const int64_t* pos, const uint8_t* free, const int32_t* const* dist, const int64_t* order,
               int64_t n_order, const int64_t* steps, int64_t* target, int64_t* taken, int64_t* here,
-              uint64_t* rng, int64_t random_ties) {
-    Step s = {pos, free, dist, steps, target, taken, here,
+              uint64_t* rng, int64_t random_ties, const double* pref) {
+    Step s = {pos, free, dist, steps, target, taken, here, pref,
               {((u128)rng[0] << 64) | rng[1], ((u128)rng[2] << 64) | rng[3]}, (int)random_ties};
     for (int64_t j = 0; j < n_order; j++) here[pos[order[j]]] = order[j];
     for (int64_t j = 0; j < n_order; j++)
@@ -124,11 +133,12 @@ int bfs_fields(const uint8_t* free, int64_t cells, int64_t W, const int64_t* env
 
 // ``pibt_step`` for B environments of N agents at once: agent (b, i) is planned where ``active`` is set, in
 // the order of falling ``priority`` (ties by index); ``dist`` holds each planned agent's field address,
-// ``rng`` each environment's stream (B, 4), ``target`` (B, N) comes out (-1 for the agents not planned).
+// ``rng`` each environment's stream (B, 4), ``target`` (B, N) comes out (-1 for the agents not planned);
+// ``pref`` (B, N, 5) or NULL.
 int pibt_batch(int64_t B, int64_t N, int64_t cells, int64_t random_ties, const int64_t* pos, const uint8_t* free,
                const uint8_t* active,
                const int32_t* const* dist, const double* priority, const int64_t* steps, uint64_t* rng,
-               int64_t* target, int64_t* taken, int64_t* here, int64_t* order) {
+               int64_t* target, int64_t* taken, int64_t* here, int64_t* order, const double* pref) {
     for (int64_t b = 0; b < B; b++) {
         const double* p = priority + b * N;
         int64_t n = 0;
@@ -143,7 +153,7 @@ int pibt_batch(int64_t B, int64_t N, int64_t cells, int64_t random_ties, const i
         }
         for (int64_t i = 0; i < N; i++) target[b * N + i] = -1;
         pibt_step(pos + b * N, free + b * cells, dist + b * N, order, n, steps, target + b * N, taken, here,
-                  rng + 4 * b, random_ties);
+                  rng + 4 * b, random_ties, pref ? pref + 5 * N * b : NULL);
     }
     return 0;
 }

@@ -88,7 +88,13 @@ class DistanceFields:
 
 
 # the PIBT variants by name (srmt eval --scripted, imitation --expert) -> PIBT's ``random_ties``
-PIBT_VARIANTS = {"pibt": True, "pibt-ordered": False}
+# scripted name -> PIBT's settings. pibt-follower: its agents try their Follower planner's waypoint first
+# (``PIBT.planner_preferences``), so the engine must run the planner (the ``follower`` observation).
+PIBT_VARIANTS = {
+    "pibt": dict(random_ties=True),
+    "pibt-ordered": dict(random_ties=False),
+    "pibt-follower": dict(random_ties=False, follow_planner=True),
+}
 
 
 class PIBT:
@@ -105,11 +111,17 @@ class PIBT:
 
     ``random_ties=False`` (scripted name ``pibt-ordered``) breaks ties among equally close cells by the move
     order (stay, up, down, left, right) instead of a draw: the same planner with a choice an imitator can
-    learn from what it sees."""
+    learn from what it sees. ``follow_planner`` (``pibt-follower``): every agent tries the move onto its
+    Follower planner's waypoint first (``planner_preferences``), so agents go around the cells where they
+    saw others instead of crowding the same shortest corridors."""
 
-    def __init__(self, env: GridEnv, seeds: torch.Tensor, native: bool = True, random_ties: bool = True):
+    def __init__(self, env: GridEnv, seeds: torch.Tensor, native: bool = True, random_ties: bool = True,
+                 follow_planner: bool = False):  # fmt: skip
+        if follow_planner and env.planner is None:
+            raise ValueError("pibt-follower: the engine runs no planner (it needs the follower observation)")
         self.env = env
         self.random_ties = random_ties
+        self.follow_planner = follow_planner
         self.rngs = [np.random.default_rng(int(s)) for s in seeds.tolist()]
         self.tie = np.stack([rng.random(env.N) for rng in self.rngs])  # (B, N)
         self.priority = self.tie.copy()
@@ -125,10 +137,17 @@ class PIBT:
             self._table = np.zeros((env.B, env.N), np.uint64)  # see _field_table
             self._table_goal = np.full((env.B, env.N), -1, np.int64)
             self._table_keys = np.full(env.B, -1, np.int64)
+            self._no_fields = np.zeros((env.B, env.N), np.uint64)  # a shield reads no distances
         self._words: np.ndarray | None = None  # (B, 4) the streams' PCG64 states while pibt.c draws from them
 
-    def actions(self) -> torch.Tensor:
+    def actions(self, preferences: np.ndarray | None = None) -> torch.Tensor:
+        """Every active agent's next move, (B, N). ``preferences`` (B, N, 5), lower first, replaces each
+        agent's candidate order (distance to the goal, then the tie-break) by its own ranking of the five
+        moves: PIBT as a collision shield for a learned policy (``eval.runner.shielded_act_fn``), nothing
+        drawn."""
         env = self.env
+        if preferences is None and self.follow_planner:
+            preferences = self.planner_preferences()
         pos, goal = env.pos.cpu().numpy(), env.goal.cpu().numpy()
         active = env.active.cpu().numpy()
         free = env.obstacles[:, : env.cells].cpu().numpy() == 0
@@ -137,23 +156,40 @@ class PIBT:
         self.last_goal = goal.copy()
         actions = np.zeros((env.B, env.N), dtype=np.int64)
         if self.native is not None:
-            target = self._native_step(pos, free, active, self._field_table(goal, active))
+            dist = self._no_fields if preferences is not None else self._field_table(goal, active)
+            target = self._native_step(pos, free, active, dist, preferences)
             delta = np.where(target >= 0, target - pos, 0)
             for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
                 actions[delta == d] = action
             return torch.from_numpy(actions).to(env.device)
         b_ids, n_ids = np.nonzero(active)
-        fields = self.distances.get(b_ids, goal[b_ids, n_ids])
-        dist: dict[int, dict[int, np.ndarray]] = {}  # environment -> agent -> distance field of its goal
+        fields = self.distances.get(b_ids, goal[b_ids, n_ids]) if preferences is None else [None] * len(b_ids)
+        dist: dict[int, dict[int, np.ndarray | None]] = {}  # environment -> agent -> distance field of its goal
         for b, n, field in zip(b_ids.tolist(), n_ids.tolist(), fields):
             dist.setdefault(b, {})[n] = field
         steps = (0, -env.W, env.W, -1, 1)
         for b, fields in dist.items():
             rng = self.rngs[b] if self.random_ties else None
-            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], rng, steps)
+            prefs = None if preferences is None else preferences[b]
+            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], rng, steps, prefs)
             for i, c in target.items():
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)
+
+    def planner_preferences(self) -> np.ndarray:
+        """(B, N, 5) ``actions``' preferences of PIBT that follows Follower's planner (``env.planner``): the
+        move onto the waypoint first, then the others by distance to the goal (ties by the move order), so an
+        agent goes around the cells where it saw others and, when pushed, the shortest way."""
+        env = self.env
+        pos, goal, active = env.pos.cpu().numpy(), env.goal.cpu().numpy(), env.active.cpu().numpy()
+        waypoint = env.planner.waypoint.cpu().numpy()
+        cells = pos[..., None] + np.array([0, -env.W, env.W, -1, 1])  # (B, N, 5)
+        keys = np.zeros((env.B, env.N, 5))
+        b_ids, n_ids = np.nonzero(active)
+        for b, n, field in zip(b_ids, n_ids, self.distances.get(b_ids, goal[b_ids, n_ids])):
+            keys[b, n] = field[cells[b, n]]
+        keys[(cells == waypoint[..., None]) & (pos != goal)[..., None]] = -1.0
+        return keys
 
     def _field_table(self, goal: np.ndarray, active: np.ndarray) -> np.ndarray:
         """(B, N) addresses of each active agent's distance field, looked up again only for the agents whose
@@ -173,7 +209,8 @@ class PIBT:
         self._table_goal, self._table_keys = goal.copy(), keys
         return self._table
 
-    def _native_step(self, pos: np.ndarray, free: np.ndarray, active: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    def _native_step(self, pos: np.ndarray, free: np.ndarray, active: np.ndarray, dist: np.ndarray,
+                     preferences: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """``pibt_step`` in C for every environment at once: (B, N) next cells, -1 where not planned. The
         streams live in ``self._words`` meanwhile; ``sync_rngs`` writes them back into ``self.rngs``."""
         env = self.env
@@ -189,7 +226,13 @@ class PIBT:
                   np.ascontiguousarray(self.priority), self._steps, self._words, target, taken, here,
                   self._order)  # fmt: skip
         sizes = [ctypes.c_int64(v) for v in (env.B, env.N, env.cells, int(self.random_ties))]
-        self.native.pibt_batch(*sizes, *[a.ctypes.data_as(ctypes.c_void_p) for a in arrays])
+        pointers = [a.ctypes.data_as(ctypes.c_void_p) for a in arrays]
+        if preferences is None:
+            pointers.append(ctypes.c_void_p(None))
+        else:
+            preferences = np.ascontiguousarray(preferences, np.float64)  # (B, N, 5)
+            pointers.append(preferences.ctypes.data_as(ctypes.c_void_p))
+        self.native.pibt_batch(*sizes, *pointers)
         return target
 
     def sync_rngs(self) -> None:
@@ -207,19 +250,25 @@ def _pibt_library() -> ctypes.CDLL | None:
     return clib.build(Path(__file__).with_name("pibt.c"), ("pibt_step", "pibt_batch", "bfs_fields"))
 
 
-def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray], agents: list[int],
-              priority: np.ndarray, rng: np.random.Generator | None,
-              steps: tuple[int, ...]) -> dict[int, int]:  # fmt: skip
+def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray | None], agents: list[int],
+              priority: np.ndarray, rng: np.random.Generator | None, steps: tuple[int, ...],
+              preferences: np.ndarray | None = None) -> dict[int, int]:  # fmt: skip
     """One PIBT step of one environment: each of ``agents`` (at canvas cells ``pos``) -> its next cell.
-    Ties among equally close cells: by ``rng``'s draws, or by the move order where ``rng`` is None."""
+    Ties among equally close cells: by ``rng``'s draws, or by the move order where ``rng`` is None. With
+    ``preferences`` (N, 5; lower first, by the moves of ``steps``) each agent tries its cells in that order
+    instead, and ``dist`` and ``rng`` are not read."""
     here = {int(pos[n]): n for n in agents}
     target: dict[int, int] = {}  # agent -> its next cell
     taken: dict[int, int] = {}  # next cell -> agent
 
     def plan(i: int, asker: int | None) -> bool:
         cur = int(pos[i])
-        cells = [cur + s for s in steps if free[cur + s]]
-        order = sorted(cells, key=lambda c: (int(dist[i][c]), rng.random() if rng is not None else 0.0))
+        if preferences is not None:
+            ranked = sorted((float(preferences[i][k]), k) for k, s in enumerate(steps) if free[cur + s])
+            order = [cur + steps[k] for _, k in ranked]  # equal keys keep the move order, as pibt.c's sort
+        else:
+            cells = [cur + s for s in steps if free[cur + s]]
+            order = sorted(cells, key=lambda c: (int(dist[i][c]), rng.random() if rng is not None else 0.0))
         for c in order:
             if c in taken or (asker is not None and c == int(pos[asker])):
                 continue

@@ -50,6 +50,15 @@ ERROR_ROWS = [
     (["eval", "--checkpoint", "pickled.pt", "--lengths", "5", "--out", "r.json"], "pickled Python objects"),
     (["eval", "--checkpoint", "missing.pt", "--out", "r.json"], "missing.pt does not exist"),
     (["eval", "--scripted", "random", "--lengths", "5,x"], "lengths: expected comma-separated integers"),
+    (["eval", "--scripted", "pibt", "--shield", "pibt", "--lengths", "5"], "shield: shields the --checkpoint policies"),
+    (
+        ["eval", "--checkpoint", str(CHECKPOINT), "--shield", "pibt", "--backend", "pogema", "--lengths", "5"],
+        "shield: shields the --checkpoint policies, on the srmt backend",
+    ),
+    (
+        ["train", "--preset", "imitation-lifelong-mazes", "--expert", "pibt-follower", "--out", "r2"],
+        "expert: pibt-follower follows Follower's planner",
+    ),
     (["report", "empty.json"], "results: no records in empty.json"),
     (["report", "pogema.json", "--out", "a_file/t.md"], "is a file, not a folder"),
     (["report", "pogema.json", "--reward", "dense"], "reward: no records with reward 'dense'; found sparse"),

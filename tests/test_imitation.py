@@ -70,7 +70,7 @@ def test_a_dagger_round_labels_the_learners_own_states_with_the_experts_actions(
     env = learner.env
     seed = cfg.seed * 7919
     env.reset(seed=seed)
-    expected = PIBT(env, torch.arange(env.B) + seed, random_ties=PIBT_VARIANTS[expert]).actions()
+    expected = PIBT(env, torch.arange(env.B) + seed, **PIBT_VARIANTS[expert]).actions()
     assert torch.equal(data["label"][0].long(), expected)
     assert bool((data["label"] != 0).any())  # the expert wants to move: labels are not the learner's stays
     learner.collect(1, beta=1.0)  # the expert drives: its states change

@@ -111,3 +111,109 @@ def test_distance_fields_in_c_equal_pytorchs_bfs():
     reference = DistanceFields(env).get(b, goals)
     assert len(ours) == 64 and all(np.array_equal(x, y) for x, y in zip(ours, reference))
     assert all(0 < int((x < 1 << 30).sum()) < x.size for x in ours)  # reachable cells and blocked ones
+
+
+def test_pibt_with_preferences_in_c_makes_the_python_references_decisions():
+    """The collision shield's PIBT (each agent's own ranking of its moves instead of its distances) in C
+    against the Python reference: the same actions at every step under random rankings, conflict-free,
+    with nothing drawn from the environments' streams."""
+    from srmt.scripted import _pibt_library
+
+    if _pibt_library() is None:
+        pytest.skip("no C compiler")
+    cases = [Case(0, seed, 60, 64, "lifelong-mazes") for seed in range(3)]
+    envs = [eval_env(cases), eval_env(cases)]
+    planners = [PIBT(envs[0], torch.arange(3), random_ties=False),
+                PIBT(envs[1], torch.arange(3), native=False, random_ties=False)]  # fmt: skip
+    started = [rng.bit_generator.state for rng in planners[0].rngs]
+    for env in envs:
+        env.reset()
+    rng = np.random.default_rng(0)
+    moved = 0
+    for _ in range(60):
+        preferences = rng.random((3, 64, 5))
+        before = envs[0].pos.clone()
+        a, b = (p.actions(preferences) for p in planners)
+        assert torch.equal(a, b)
+        intended = before + envs[0].moves[a]
+        assert all(len(set(row.tolist())) == 64 for row in intended)  # one agent per cell
+        moved += int((a > 0).sum())
+        for env, actions in zip(envs, (a, b)):
+            env.step(actions)
+    assert moved > 30 * 64
+    planners[0].sync_rngs()
+    assert [rng.bit_generator.state for rng in planners[0].rngs] == started
+
+
+def test_an_unobstructed_agent_takes_its_first_preferred_free_move():
+    env = eval_env([Case(0, 0, 20, 1, "lifelong-mazes")])
+    env.reset()
+    planner = PIBT(env, torch.arange(1), random_ties=False)
+    free = env.obstacles[0, : env.cells] == 0
+    cell = int(env.pos[0, 0])
+    open_moves = [k for k in range(1, 5) if bool(free[cell + int(env.moves[k])])]
+    assert open_moves  # a maze cell has a free neighbour
+    for want in open_moves:
+        preferences = np.ones((1, 1, 5))
+        preferences[0, 0, want] = 0.0
+        assert int(planner.actions(preferences)[0, 0]) == want
+    blocked = [k for k in range(1, 5) if k not in open_moves]
+    if blocked:  # a wall ranked first is skipped for the next ranked move: here, staying
+        preferences = np.full((1, 1, 5), 2.0)
+        preferences[0, 0, blocked[0]], preferences[0, 0, 0] = 0.0, 1.0
+        assert int(planner.actions(preferences)[0, 0]) == 0
+
+
+def test_pibt_follower_takes_the_planners_waypoint_where_nothing_pushes():
+    """One agent alone: PIBT-follower's move is the one onto its Follower planner's waypoint at every step."""
+    from srmt.eval.runner import scripted_act_fn
+
+    env = eval_env([Case(0, 2, 40, 1, "lifelong-mazes")], observation="follower")
+    obs, _ = env.reset()
+    act = scripted_act_fn(env, "pibt-follower", torch.arange(1))
+    steps = 0
+    for step in range(40):
+        if bool(env.pos[0, 0] == env.goal[0, 0]):
+            env.step(torch.zeros(1, 1, dtype=torch.long))
+            continue
+        actions, _ = act(obs, None, None, None, step)
+        assert int(env.pos[0, 0] + env.moves[actions[0, 0]]) == int(env.planner.waypoint[0, 0])
+        obs, *_ = env.step(actions)
+        steps += 1
+    assert steps > 20
+
+
+def test_the_shield_carries_out_a_policys_ranking_and_names_its_records():
+    """A policy that always ranks "right" first, shielded: agents move right wherever that cell is free and
+    no one of higher priority claims it; the records carry ``shield`` and the name CORE+CS-PIBT."""
+    from srmt.eval.play import run_suite
+    from srmt.models.config import model_size
+    from srmt.models.policy import ActorCritic
+    from srmt.training import TrainConfig
+
+    cfg = TrainConfig(model=model_size("follower-lite"))
+    policy = ActorCritic(cfg.model)
+    with torch.no_grad():
+        policy.actor.weight.zero_()
+        policy.actor.bias.copy_(torch.tensor([0.0, 1.0, 2.0, 3.0, 9.0]))  # right first, then left, down, up, stay
+    cases = [Case(0, seed, 30, 8, "lifelong-mazes") for seed in range(2)]
+    records, results = run_suite(cases, suite="validation-mazes", policy=policy, cfg=cfg, greedy=True,
+                                 shield="pibt")  # fmt: skip
+    assert {r["algorithm"] for r in records} == {"EMPTY+CS-PIBT"} and {r["shield"] for r in records} == {"pibt"}
+    env = eval_env(cases, observation="follower")
+    env.reset()
+    from srmt.eval.runner import shielded_act_fn
+
+    act = shielded_act_fn(policy, env, True, torch.arange(2))
+    obs = env.reset()[0]
+    state = policy.initial_state(env.B, env.N)
+    flags = torch.ones(env.B, env.N, dtype=torch.bool)
+    rights = 0
+    for step in range(10):
+        actions, state = act(obs, state, flags, flags, step)
+        free_right = env.obstacles[torch.arange(2)[:, None], env.pos + 1] == 0
+        assert bool((actions[~free_right] != 4).all())  # never into a wall
+        rights += int((actions == 4).sum())
+        obs, *_ = env.step(actions)
+        flags = torch.zeros_like(flags)
+    assert rights > 0 and len(results) == 2

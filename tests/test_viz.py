@@ -6,6 +6,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 import torch
+from conftest import ROOT
 from PIL import Image
 
 from srmt.models import ActorCritic, ModelConfig
@@ -67,3 +68,22 @@ def test_lifelong_episode_renders_with_moving_goals(tmp_path):
     assert reached == pytest.approx(changed)  # a goal moves on exactly when its agent reaches it
     svg = write_episode(ep, tmp_path / "maze.svg").read_text()
     assert svg.count("<circle") == 32 and svg.count('attributeName="cx"') > 16  # agents, and goals that move
+
+
+def test_a_follower_policy_renders_with_its_own_observation_and_through_the_shield():
+    """The engine shows what the checkpoint was trained to see (FollowerLite: the planner's path, 2 channels;
+    the srmt observation has 3 and its network would refuse them), and the shield plays the same policy."""
+    from srmt.checkpoint import load_checkpoint
+    from srmt.eval.runner import engine_observation
+    from srmt.training import policy_from_checkpoint
+
+    policy, _ = policy_from_checkpoint(load_checkpoint(ROOT / "checkpoints" / "follower-lite-published.pt"))
+    assert engine_observation(policy) == "follower" and engine_observation(None, "pibt-follower") == "follower"
+    plain = render_episode(policy=policy, suite="lifelong-mazes", seed=3, agents=32, max_steps=30, greedy=True)
+    shielded = render_episode(policy=policy, suite="lifelong-mazes", seed=3, agents=32, max_steps=30, greedy=True,
+                              shield="pibt")  # fmt: skip
+    assert plain.positions.shape == shielded.positions.shape == (31, 32, 2)
+    assert plain.metrics["avg_throughput"] > 0 and not (plain.positions == shielded.positions).all()
+    for t in range(1, 31):  # under the shield no two agents ever share a cell
+        cells = {tuple(p) for p in shielded.positions[t].tolist()}
+        assert len(cells) == 32

@@ -50,13 +50,47 @@ def policy_act_fn(policy: ActorCritic, greedy: bool, seeds: torch.Tensor | None 
     return act
 
 
+SCRIPTED_OBSERVATION = {"pibt-follower": "follower"}  # what the engine must compute for a scripted baseline
+
+
+def engine_observation(policy: torch.nn.Module | None, scripted: str | None = None) -> str:
+    """What the engine must show: what the policy was built for, or what the scripted baseline reads."""
+    return policy_observation(policy) if policy is not None else SCRIPTED_OBSERVATION.get(scripted or "", "srmt")
+
+
+def shielded_act_fn(policy: ActorCritic, env: GridEnv, greedy: bool, seeds: torch.Tensor) -> ActFn:
+    """CS-PIBT (Veerapaneni et al., ICRA 2025): the policy ranks its five moves and PIBT carries the
+    rankings out, agents in PIBT's priority order taking their best-ranked free cell and pushing the
+    agents in the way, so no two collide and none waits behind a conflict. The ranking is a draw without
+    replacement from the policy's distribution (its log-probabilities plus the episode's Gumbel noise,
+    whose first is the action ``policy_act_fn`` samples) or, ``greedy``, by probability. Not decentralised:
+    the shield sees every agent's ranking and priority."""
+    from ..scripted import PIBT
+
+    if not isinstance(policy, ActorCritic):
+        raise ValueError(f"shield: needs an actor-critic policy (PPO, imitation), not {type(policy).__name__}")
+    policy.eval()
+    width = getattr(policy, "noise_per_agent", NUM_ACTIONS)
+    shield = PIBT(env, seeds, random_ties=False)
+
+    @torch.no_grad()
+    def act(obs, state, reset, active, step):
+        logits, _, state = policy(obs, state, reset, active)  # (B, N, 5)
+        scores = torch.log_softmax(logits.float(), -1)
+        if not greedy:
+            scores = scores + gumbel_noise(seeds, step, obs.shape[1], width)[..., :NUM_ACTIONS].to(obs.device)
+        return shield.actions(preferences=(-scores).double().cpu().numpy()), state
+
+    return act
+
+
 def scripted_act_fn(env: GridEnv, name: str, seeds: torch.Tensor) -> ActFn:
     from ..scripted import PIBT, PIBT_VARIANTS, path_following_actions
 
     if name == "path_following":
         return lambda obs, state, reset, active, step: (path_following_actions(env), state)
     if name in PIBT_VARIANTS:
-        planner = PIBT(env, seeds, random_ties=PIBT_VARIANTS[name])
+        planner = PIBT(env, seeds, **PIBT_VARIANTS[name])
         return lambda obs, state, reset, active, step: (planner.actions(), state)
     if name == "random":
         return lambda obs, state, reset, active, step: (gumbel_noise(seeds, step, env.N, NUM_ACTIONS).argmax(-1), state)
@@ -114,21 +148,23 @@ def evaluate(
     torch_seed: int = 0,
     device: str | torch.device = "cpu",
     observation: str | None = None,
+    shield: str | None = None,
     progress=None,
     finished: Callable[[int, dict[str, float]], None] | None = None,
 ) -> list[dict[str, float]]:
     """Metrics of one episode per case (in the order of ``cases``), for a policy or a scripted baseline.
     ``observation``: what the engine shows (None: what the policy was built for; srmt for scripted ones).
+    ``shield``: ``pibt`` carries the policy's choices out through CS-PIBT (``shielded_act_fn``).
     ``progress`` (a tqdm bar) counts finished episodes; ``finished(index, metrics)`` hears of each case
     as its batch ends (so an interrupted evaluation can keep what is done)."""
-    observation = observation or (policy_observation(policy) if policy is not None else "srmt")
+    observation = observation or engine_observation(policy, scripted)
     out: list[dict[str, float] | None] = [None] * len(cases)
     for ids in _batches(cases):
         batch = [cases[i] for i in ids]
         env = eval_env(batch, observation=observation, device=device)
         seeds = torch.tensor([episode_seed(c, torch_seed) for c in batch], device=device)
         if policy is not None:
-            act = policy_act_fn(policy, greedy, seeds)
+            act = shielded_act_fn(policy, env, greedy, seeds) if shield else policy_act_fn(policy, greedy, seeds)
             state = policy.initial_state(env.B, env.N, device)
         else:
             act = scripted_act_fn(env, scripted, seeds)

@@ -75,7 +75,7 @@ class Imitation(Learner):
         seed = self.cfg.seed * 7919 + update * 104_729
         obs, info = env.reset(seed=seed)
         episodes = EpisodeTracker(env, info, self._stats)
-        expert = PIBT(env, torch.arange(env.B) + seed, random_ties=PIBT_VARIANTS[self.cfg.imitation.expert])
+        expert = PIBT(env, torch.arange(env.B) + seed, **PIBT_VARIANTS[self.cfg.imitation.expert])
         if self._distances is not None:
             expert.distances = self._distances
         self._distances = expert.distances

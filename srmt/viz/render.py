@@ -9,7 +9,7 @@ import torch
 
 from ..envs.grid import GridEnv
 from ..envs.layout import make_layout
-from ..eval.runner import episode_seed, policy_act_fn, scripted_act_fn
+from ..eval.runner import engine_observation, episode_seed, policy_act_fn, scripted_act_fn, shielded_act_fn
 from ..eval.suites import Case
 from ..tasks import ENGINE_SETTINGS, MAP_SETS, case_layout, engine_settings, get_task
 from .record import Episode, record_episode
@@ -28,9 +28,11 @@ def render_episode(
     progress=None,
     agents: int = 2,
     suite: str | None = None,
+    shield: str | None = None,
 ) -> Episode:
     """``agents`` > 2: the crowded bottleneck of that many agents (``tasks/crowd.py``) instead; ``suite``
-    a lifelong map set: its map ``seed`` (the warehouse: its environment seed) with ``agents`` agents."""
+    a lifelong map set: its map ``seed`` (the warehouse: its environment seed) with ``agents`` agents. The
+    engine shows what the policy was trained to see; ``shield``: the policy through CS-PIBT."""
     task = MAP_SETS[suite].task if suite else ("crowd" if agents > 2 else "bottleneck")
     if map_text is not None:
         case = Case(length, seed, max_steps or 256, agents, task)
@@ -40,10 +42,10 @@ def render_episode(
         case = Case(length, seed, max_steps or get_task(task).episode_steps(length, agents), agents, task)
         layout = case_layout(case)
     settings = ENGINE_SETTINGS if map_text is not None else engine_settings(task)
-    env = GridEnv([layout], auto_reset=False, observation="srmt", **settings)
+    env = GridEnv([layout], auto_reset=False, observation=engine_observation(policy, scripted), **settings)
     seeds = torch.tensor([episode_seed(case, torch_seed)])
     if policy is not None:
-        act = policy_act_fn(policy, greedy, seeds)
+        act = shielded_act_fn(policy, env, greedy, seeds) if shield else policy_act_fn(policy, greedy, seeds)
         state = policy.initial_state(1, env.N)
         memory_dim = policy.cfg.hidden if getattr(getattr(policy, "core", None), "memory", False) else 0
     else:
