@@ -556,7 +556,7 @@ def _sweep(args: argparse.Namespace) -> int:
     todo = [s for s in specs if finished(out, s) is None]
     if todo and args.executor == "local":  # the estimate measures this machine's speed
         tell_duration(todo)
-    write_progress(out, specs)
+    write_progress(out, specs, work=work)
     if args.executor == "local":
         failed = run_sweep(specs, out, work, args.jobs, total, args.park_every, args.threads)
     else:

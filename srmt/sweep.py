@@ -459,9 +459,10 @@ def _table_order(spec: RunSpec) -> tuple:
             spec.core)  # fmt: skip
 
 
-def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozenset()) -> Path:
+def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozenset(), work: Path | None = None) -> Path:
     """``progress.md``: one row per run of the grid and per run already finished in ``out`` (so a sweep
-    over part of the grid does not hide the rest), in grid order."""
+    over part of the grid does not hide the rest), in grid order. With ``work``, a run that another sweep
+    on it trains (``held_elsewhere``) reads "running" too, so two sweeps sharing ``out`` agree."""
     known = {s.name for s in specs}
     summaries = sorted((out / "summary").glob("*.json")) if (out / "summary").exists() else []
     extra = [_from_name(p.stem) for p in summaries if p.stem not in known]
@@ -479,7 +480,8 @@ def write_progress(out: Path, specs: list[RunSpec], running: set[str] = frozense
     for spec in specs:
         s = finished(out, spec)
         if s is None:
-            status = "running" if spec.name in running else "to do"
+            elsewhere = work is not None and spec.name not in running and held_elsewhere(work, spec.name)
+            status = "running" if spec.name in running or elsewhere else "to do"
             parked = _parked_update(out / "inflight" / spec.name)
             if parked is not None:
                 status += f" (parked at update {parked:,})"
@@ -589,13 +591,13 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                     proc = subprocess.Popen(cmd, stdout=log, stderr=log, start_new_session=True)
                 running[spec.name] = (proc, spec, time.perf_counter(), lock)
                 print(f"started  {spec.name}", file=sys.stderr, flush=True)
-                write_progress(out, specs, set(running))
+                write_progress(out, specs, set(running), work)
             time.sleep(1.0)
             if park_every and time.perf_counter() - parked_at >= park_every:
                 parked_at = time.perf_counter()
                 for name in running:
                     _park_running(work / name, out / "inflight" / name)
-                write_progress(out, specs, set(running))  # shows each running run's newest parked update
+                write_progress(out, specs, set(running), work)  # shows each running run's newest parked update
             for name, (proc, spec, began, lock) in list(running.items()):
                 if proc.poll() is None:
                     continue
@@ -619,7 +621,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                 print(f"finished {name}: {scores_in_words(s)}, "
                       f"{s['agent_steps']:,} agent-steps, {took / 60:.1f} min  [{done}/{len(specs)} done, "
                       f"ETA {eta / 60:.0f} min]", file=sys.stderr, flush=True)  # fmt: skip
-                write_progress(out, specs, set(running))
+                write_progress(out, specs, set(running), work)
         for name, (proc, _, _, lock) in running.items():
             proc.wait()  # stopped by a signal: each child wrote a checkpoint, which is parked now
             if park_every:
@@ -628,7 +630,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-        write_progress(out, specs)
+        write_progress(out, specs, work=work)
     if skipped:
         print(f"srmt sweep: {skipped} run(s) left to the sweep that is training them; run the same command "
               "again after it to finish the grid", file=sys.stderr)  # fmt: skip
@@ -647,6 +649,17 @@ def _park_running(folder: Path, parked: Path) -> None:
         park(folder, parked)
     except (OSError, ValueError, KeyError) as e:
         print(f"srmt sweep: could not park {folder.name}: {e}", file=sys.stderr, flush=True)
+
+
+def held_elsewhere(work: Path, name: str) -> bool:
+    """Whether another process holds ``name``'s lock (``claim``) in ``work``; creates no lock file."""
+    if not (work / f"{name}.lock").exists():
+        return False
+    handle = claim(work, name)
+    if handle is None:
+        return True
+    handle.close()  # closing the descriptor releases the lock it took
+    return False
 
 
 def claim(work: Path, name: str):

@@ -139,6 +139,25 @@ def test_progress_of_a_partial_sweep_keeps_the_runs_finished_before(tmp_path):
     assert "| paper | sparse | gru | 1 | 0 of 1 | — | 0.500 |" in table  # the learning-speed table
 
 
+def test_progress_shows_a_run_that_another_sweep_trains_as_running(tmp_path):
+    """Two sweeps on one --work and --out (each run locked by the one that trains it): either one's table
+    reads "running" for the run the other holds, and "to do" once it lets go."""
+    from srmt.sweep import claim, write_progress
+
+    specs = grid(["srmt", "rmt"], ["directional"], [1], ["ours"])
+    work = tmp_path / "work"
+
+    def status(name: str) -> str:
+        table = write_progress(tmp_path / "out", specs, set(), work).read_text()
+        return next(line.split(" | ")[1] for line in table.splitlines() if line.startswith(f"| {name} "))
+
+    other = claim(work, specs[0].name)  # the other sweep's lock
+    assert status(specs[0].name) == "running" and status(specs[1].name) == "to do"
+    assert not (work / f"{specs[1].name}.lock").exists()  # looking creates no lock
+    other.close()
+    assert status(specs[0].name) == "to do"
+
+
 def test_qplex_joins_the_grid_as_a_core():
     ours = regime_config(RunSpec("ours", "directional", "qplex", 2))
     paper = regime_config(RunSpec("paper", "directional", "qplex", 2))
