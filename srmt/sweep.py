@@ -581,6 +581,10 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
                     print(f"skipped  {spec.name}: another sweep is training it ({work / spec.name}.lock)",
                           file=sys.stderr, flush=True)  # fmt: skip
                     continue
+                if finished(out, spec) is not None:  # another sweep finished it since this one started
+                    lock.close()
+                    print(f"skipped  {spec.name}: another sweep finished it", file=sys.stderr, flush=True)
+                    continue
                 child = {**spec.__dict__, "work": str(work), "out": str(out), "total_steps": total_steps,
                          "threads": threads, "parent": os.getpid()}  # fmt: skip
                 cmd = [sys.executable, "-m", "srmt.sweep", json.dumps(child)]

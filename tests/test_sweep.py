@@ -525,3 +525,26 @@ def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evalu
     assert {r["algo"] for r in load_json(out / "records" / f"{imitate.name}.json.gz")} == {"imitation"}
     shipped = json.loads(load_checkpoint(out / "best" / f"{tune.name}.pt")["config"])
     assert (shipped["algo"], shipped["init_algo"]) == ("ppo", "imitation")
+
+
+def test_a_run_another_sweep_finished_since_this_one_started_is_not_run_again(tmp_path, monkeypatch):
+    """Two sweeps on one --out: the run this one listed as to do at its start but the other finished since
+    is skipped when its turn comes (it was run a second time, its test included, 2026-12-24)."""
+    from srmt import sweep
+
+    specs = grid(["gru"], ["directional"], [1], ["ours"])
+    calls = {"n": 0}
+
+    def finished(out, spec):  # unfinished when the sweep lists its runs, finished from then on
+        calls["n"] += 1
+        return None if calls["n"] == 1 else {"agent_steps": 1, "train_wall_s": 1.0}
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("the finished run was started again")
+
+    monkeypatch.setattr(sweep, "finished", finished)
+    monkeypatch.setattr(sweep, "check_prerequisites", lambda *args, **kwargs: None)
+    monkeypatch.setattr(sweep, "write_progress", lambda *args, **kwargs: None)
+    monkeypatch.setattr(sweep.subprocess, "Popen", no_training)
+    assert sweep.run_sweep(specs, tmp_path / "out", tmp_path / "work", jobs=1, total_steps=None, park_every=0) == 0
+    assert calls["n"] >= 2
