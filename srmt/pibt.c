@@ -4,7 +4,8 @@
 // order and nothing is drawn), the same recursion. The stream's state comes
 // in and goes back out, so the Python generator continues exactly where this step left it. With ``pref``
 // (a learned policy's ranking of its five moves, CS-PIBT's collision shield) the candidates are ordered by
-// it instead of by distance, and nothing is drawn either.
+// it instead of by distance, and nothing is drawn either. With ``first`` (an agent's cell to try before all
+// others, Follower's waypoint for ``pibt-follower``; -1: none) that cell comes first, the rest by distance.
 #include <stdint.h>
 #include <stdlib.h>
 
@@ -35,6 +36,7 @@ typedef struct {
     int64_t* taken;          // (cells,) agent that claimed a cell, -1 if none
     int64_t* here;           // (cells,) agent standing on a cell, -1 if none
     const double* pref;      // (N, 5) rank key of each move (lower first), or NULL: by distance
+    const int64_t* first;    // (N,) the cell each agent tries first, -1 for none; or NULL
     Pcg rng;
     int random_ties;
 } Step;
@@ -53,7 +55,7 @@ static int plan(Step* s, int64_t i, int64_t asker) {
             d[n] = 0;
             r[n] = s->pref[5 * i + k];
         } else {
-            d[n] = s->dist[i][c];
+            d[n] = (s->first && c == s->first[i]) ? -1 : s->dist[i][c];
             r[n] = s->random_ties ? next_double(&s->rng) : 0.0;
         }
         n++;
@@ -85,11 +87,11 @@ static int plan(Step* s, int64_t i, int64_t asker) {
 
 // ``order``: the planned agents by falling priority (ties by index, as Python's stable sort). ``taken`` and
 // ``here`` come in filled with -1 and go back so; ``rng`` is {state_hi, state_lo, inc_hi, inc_lo}; ``pref``
-// (N, 5) or NULL.
+// (N, 5) or NULL; ``first`` (N,) or NULL.
 int pibt_step(const int64_t* pos, const uint8_t* free, const int32_t* const* dist, const int64_t* order,
               int64_t n_order, const int64_t* steps, int64_t* target, int64_t* taken, int64_t* here,
-              uint64_t* rng, int64_t random_ties, const double* pref) {
-    Step s = {pos, free, dist, steps, target, taken, here, pref,
+              uint64_t* rng, int64_t random_ties, const double* pref, const int64_t* first) {
+    Step s = {pos, free, dist, steps, target, taken, here, pref, first,
               {((u128)rng[0] << 64) | rng[1], ((u128)rng[2] << 64) | rng[3]}, (int)random_ties};
     for (int64_t j = 0; j < n_order; j++) here[pos[order[j]]] = order[j];
     for (int64_t j = 0; j < n_order; j++)
@@ -134,11 +136,12 @@ int bfs_fields(const uint8_t* free, int64_t cells, int64_t W, const int64_t* env
 // ``pibt_step`` for B environments of N agents at once: agent (b, i) is planned where ``active`` is set, in
 // the order of falling ``priority`` (ties by index); ``dist`` holds each planned agent's field address,
 // ``rng`` each environment's stream (B, 4), ``target`` (B, N) comes out (-1 for the agents not planned);
-// ``pref`` (B, N, 5) or NULL.
+// ``pref`` (B, N, 5) or NULL, ``first`` (B, N) or NULL.
 int pibt_batch(int64_t B, int64_t N, int64_t cells, int64_t random_ties, const int64_t* pos, const uint8_t* free,
                const uint8_t* active,
                const int32_t* const* dist, const double* priority, const int64_t* steps, uint64_t* rng,
-               int64_t* target, int64_t* taken, int64_t* here, int64_t* order, const double* pref) {
+               int64_t* target, int64_t* taken, int64_t* here, int64_t* order, const double* pref,
+               const int64_t* first) {
     for (int64_t b = 0; b < B; b++) {
         const double* p = priority + b * N;
         int64_t n = 0;
@@ -153,7 +156,7 @@ int pibt_batch(int64_t B, int64_t N, int64_t cells, int64_t random_ties, const i
         }
         for (int64_t i = 0; i < N; i++) target[b * N + i] = -1;
         pibt_step(pos + b * N, free + b * cells, dist + b * N, order, n, steps, target + b * N, taken, here,
-                  rng + 4 * b, random_ties, pref ? pref + 5 * N * b : NULL);
+                  rng + 4 * b, random_ties, pref ? pref + 5 * N * b : NULL, first ? first + N * b : NULL);
     }
     return 0;
 }

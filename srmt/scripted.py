@@ -89,7 +89,7 @@ class DistanceFields:
 
 # the PIBT variants by name (srmt eval --scripted, imitation --expert) -> PIBT's ``random_ties``
 # scripted name -> PIBT's settings. pibt-follower: its agents try their Follower planner's waypoint first
-# (``PIBT.planner_preferences``), so the engine must run the planner (the ``follower`` observation).
+# before the others, which go by distance; so the engine must run the planner (the ``follower`` observation).
 PIBT_VARIANTS = {
     "pibt": dict(random_ties=True),
     "pibt-ordered": dict(random_ties=False),
@@ -112,8 +112,8 @@ class PIBT:
     ``random_ties=False`` (scripted name ``pibt-ordered``) breaks ties among equally close cells by the move
     order (stay, up, down, left, right) instead of a draw: the same planner with a choice an imitator can
     learn from what it sees. ``follow_planner`` (``pibt-follower``): every agent tries the move onto its
-    Follower planner's waypoint first (``planner_preferences``), so agents go around the cells where they
-    saw others instead of crowding the same shortest corridors."""
+    Follower planner's waypoint first (``_first_cells``), the others by distance, so agents go around the
+    cells where they saw others instead of crowding the same shortest corridors."""
 
     def __init__(self, env: GridEnv, seeds: torch.Tensor, native: bool = True, random_ties: bool = True,
                  follow_planner: bool = False):  # fmt: skip
@@ -146,18 +146,17 @@ class PIBT:
         moves: PIBT as a collision shield for a learned policy (``eval.runner.shielded_act_fn``), nothing
         drawn."""
         env = self.env
-        if preferences is None and self.follow_planner:
-            preferences = self.planner_preferences()
         pos, goal = env.pos.cpu().numpy(), env.goal.cpu().numpy()
         active = env.active.cpu().numpy()
         free = env.obstacles[:, : env.cells].cpu().numpy() == 0
         new_goal = goal != self.last_goal
         self.priority = np.where((pos == goal) | new_goal, self.tie, self.priority + 1)
         self.last_goal = goal.copy()
+        first = self._first_cells(pos, goal) if self.follow_planner and preferences is None else None
         actions = np.zeros((env.B, env.N), dtype=np.int64)
         if self.native is not None:
             dist = self._no_fields if preferences is not None else self._field_table(goal, active)
-            target = self._native_step(pos, free, active, dist, preferences)
+            target = self._native_step(pos, free, active, dist, preferences, first)
             delta = np.where(target >= 0, target - pos, 0)
             for action, d in ((1, -env.W), (2, env.W), (3, -1), (4, 1)):
                 actions[delta == d] = action
@@ -171,25 +170,17 @@ class PIBT:
         for b, fields in dist.items():
             rng = self.rngs[b] if self.random_ties else None
             prefs = None if preferences is None else preferences[b]
-            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], rng, steps, prefs)
+            target = pibt_step(pos[b], free[b], fields, list(fields), self.priority[b], rng, steps, prefs,
+                               None if first is None else first[b])  # fmt: skip
             for i, c in target.items():
                 actions[b, i] = self.moves[c - int(pos[b, i])]
         return torch.from_numpy(actions).to(env.device)
 
-    def planner_preferences(self) -> np.ndarray:
-        """(B, N, 5) ``actions``' preferences of PIBT that follows Follower's planner (``env.planner``): the
-        move onto the waypoint first, then the others by distance to the goal (ties by the move order), so an
-        agent goes around the cells where it saw others and, when pushed, the shortest way."""
-        env = self.env
-        pos, goal, active = env.pos.cpu().numpy(), env.goal.cpu().numpy(), env.active.cpu().numpy()
-        waypoint = env.planner.waypoint.cpu().numpy()
-        cells = pos[..., None] + np.array([0, -env.W, env.W, -1, 1])  # (B, N, 5)
-        keys = np.zeros((env.B, env.N, 5))
-        b_ids, n_ids = np.nonzero(active)
-        for b, n, field in zip(b_ids, n_ids, self.distances.get(b_ids, goal[b_ids, n_ids])):
-            keys[b, n] = field[cells[b, n]]
-        keys[(cells == waypoint[..., None]) & (pos != goal)[..., None]] = -1.0
-        return keys
+    def _first_cells(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """(B, N) the cell each agent tries first under ``follow_planner``: its Follower planner's waypoint,
+        -1 (none) for an agent on its goal, whose planner keeps its last path."""
+        waypoint = self.env.planner.waypoint.cpu().numpy()
+        return np.where(pos != goal, waypoint, -1).astype(np.int64)
 
     def _field_table(self, goal: np.ndarray, active: np.ndarray) -> np.ndarray:
         """(B, N) addresses of each active agent's distance field, looked up again only for the agents whose
@@ -210,7 +201,7 @@ class PIBT:
         return self._table
 
     def _native_step(self, pos: np.ndarray, free: np.ndarray, active: np.ndarray, dist: np.ndarray,
-                     preferences: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+                     preferences: np.ndarray | None = None, first: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """``pibt_step`` in C for every environment at once: (B, N) next cells, -1 where not planned. The
         streams live in ``self._words`` meanwhile; ``sync_rngs`` writes them back into ``self.rngs``."""
         env = self.env
@@ -227,11 +218,9 @@ class PIBT:
                   self._order)  # fmt: skip
         sizes = [ctypes.c_int64(v) for v in (env.B, env.N, env.cells, int(self.random_ties))]
         pointers = [a.ctypes.data_as(ctypes.c_void_p) for a in arrays]
-        if preferences is None:
-            pointers.append(ctypes.c_void_p(None))
-        else:
-            preferences = np.ascontiguousarray(preferences, np.float64)  # (B, N, 5)
-            pointers.append(preferences.ctypes.data_as(ctypes.c_void_p))
+        for extra, dtype in ((preferences, np.float64), (first, np.int64)):  # (B, N, 5), (B, N); or NULL
+            extra = None if extra is None else np.ascontiguousarray(extra, dtype)
+            pointers.append(ctypes.c_void_p(None) if extra is None else extra.ctypes.data_as(ctypes.c_void_p))
         self.native.pibt_batch(*sizes, *pointers)
         return target
 
@@ -252,11 +241,12 @@ def _pibt_library() -> ctypes.CDLL | None:
 
 def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray | None], agents: list[int],
               priority: np.ndarray, rng: np.random.Generator | None, steps: tuple[int, ...],
-              preferences: np.ndarray | None = None) -> dict[int, int]:  # fmt: skip
+              preferences: np.ndarray | None = None, first: np.ndarray | None = None) -> dict[int, int]:  # fmt: skip
     """One PIBT step of one environment: each of ``agents`` (at canvas cells ``pos``) -> its next cell.
     Ties among equally close cells: by ``rng``'s draws, or by the move order where ``rng`` is None. With
     ``preferences`` (N, 5; lower first, by the moves of ``steps``) each agent tries its cells in that order
-    instead, and ``dist`` and ``rng`` are not read."""
+    instead, and ``dist`` and ``rng`` are not read; with ``first`` (N,) an agent tries that cell (-1: none)
+    before the others."""
     here = {int(pos[n]): n for n in agents}
     target: dict[int, int] = {}  # agent -> its next cell
     taken: dict[int, int] = {}  # next cell -> agent
@@ -268,7 +258,9 @@ def pibt_step(pos: np.ndarray, free: np.ndarray, dist: dict[int, np.ndarray | No
             order = [cur + steps[k] for _, k in ranked]  # equal keys keep the move order, as pibt.c's sort
         else:
             cells = [cur + s for s in steps if free[cur + s]]
-            order = sorted(cells, key=lambda c: (int(dist[i][c]), rng.random() if rng is not None else 0.0))
+            ahead = -1 if first is None else int(first[i])
+            order = sorted(cells, key=lambda c: (-1 if c == ahead else int(dist[i][c]),
+                                                 rng.random() if rng is not None else 0.0))  # fmt: skip
         for c in order:
             if c in taken or (asker is not None and c == int(pos[asker])):
                 continue

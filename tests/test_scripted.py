@@ -183,37 +183,85 @@ def test_pibt_follower_takes_the_planners_waypoint_where_nothing_pushes():
     assert steps > 20
 
 
+def test_pibt_follower_in_c_makes_the_python_references_decisions():
+    """The waypoint-first pass of pibt.c against the Python reference, with ties by the move order and by
+    draws (which it still takes for every cell, the waypoint's too)."""
+    from srmt.scripted import _pibt_library
+
+    if _pibt_library() is None:
+        pytest.skip("no C compiler")
+    cases = [Case(0, seed, 40, 64, "lifelong-mazes") for seed in range(2)]
+    for random_ties in (False, True):
+        envs = [eval_env(cases, observation="follower") for _ in range(2)]
+        for env in envs:
+            env.reset()
+        settings = dict(random_ties=random_ties, follow_planner=True)
+        planners = [PIBT(envs[0], torch.arange(2), **settings),
+                    PIBT(envs[1], torch.arange(2), native=False, **settings)]  # fmt: skip
+        on_waypoint = 0
+        for _ in range(40):
+            a, b = (p.actions() for p in planners)
+            assert torch.equal(a, b)
+            on_waypoint += int((envs[0].pos + envs[0].moves[a] == envs[0].planner.waypoint).sum())
+            for env, actions in zip(envs, (a, b)):
+                env.step(actions)
+        assert on_waypoint > 40 * 64 // 2  # most moves follow the planner: the first cells were read
+
+
 def test_the_shield_carries_out_a_policys_ranking_and_names_its_records():
-    """A policy that always ranks "right" first, shielded: agents move right wherever that cell is free and
-    no one of higher priority claims it; the records carry ``shield`` and the name CORE+CS-PIBT."""
+    """A policy that ranks its moves the same way everywhere, shielded: every step's joint move is PIBT's
+    with that ranking as every agent's preferences (greedy), and a lone agent, which nothing pushes, takes
+    the action ``policy_act_fn`` samples whenever its cell is free. The records carry ``shield`` and the
+    name CORE+CS-PIBT."""
     from srmt.eval.play import run_suite
+    from srmt.eval.runner import policy_act_fn, shielded_act_fn
     from srmt.models.config import model_size
     from srmt.models.policy import ActorCritic
     from srmt.training import TrainConfig
 
     cfg = TrainConfig(model=model_size("follower-lite"))
     policy = ActorCritic(cfg.model)
+    bias = torch.tensor([0.0, 1.0, 2.0, 3.0, 9.0])  # right first, then left, down, up, stay
     with torch.no_grad():
         policy.actor.weight.zero_()
-        policy.actor.bias.copy_(torch.tensor([0.0, 1.0, 2.0, 3.0, 9.0]))  # right first, then left, down, up, stay
+        policy.actor.bias.copy_(bias)
     cases = [Case(0, seed, 30, 8, "lifelong-mazes") for seed in range(2)]
     records, results = run_suite(cases, suite="validation-mazes", policy=policy, cfg=cfg, greedy=True,
                                  shield="pibt")  # fmt: skip
     assert {r["algorithm"] for r in records} == {"EMPTY+CS-PIBT"} and {r["shield"] for r in records} == {"pibt"}
-    env = eval_env(cases, observation="follower")
-    env.reset()
-    from srmt.eval.runner import shielded_act_fn
-
-    act = shielded_act_fn(policy, env, True, torch.arange(2))
-    obs = env.reset()[0]
-    state = policy.initial_state(env.B, env.N)
-    flags = torch.ones(env.B, env.N, dtype=torch.bool)
+    assert len(results) == 2
+    envs = [eval_env(cases, observation="follower") for _ in range(2)]
+    obs, _ = envs[0].reset()
+    envs[1].reset()
+    act = shielded_act_fn(policy, envs[0], True, torch.arange(2))
+    reference = PIBT(envs[1], torch.arange(2), random_ties=False)
+    ranking = (-bias).double().numpy() * np.ones((2, 8, 1))  # (B, N, 5), lower first
+    state = policy.initial_state(2, 8)
+    reset, active = torch.ones(2, 8, dtype=torch.bool), torch.ones(2, 8, dtype=torch.bool)
     rights = 0
-    for step in range(10):
-        actions, state = act(obs, state, flags, flags, step)
-        free_right = env.obstacles[torch.arange(2)[:, None], env.pos + 1] == 0
-        assert bool((actions[~free_right] != 4).all())  # never into a wall
+    for step in range(20):
+        actions, state = act(obs, state, reset, active, step)
+        assert torch.equal(actions, reference.actions(ranking))
         rights += int((actions == 4).sum())
-        obs, *_ = env.step(actions)
-        flags = torch.zeros_like(flags)
-    assert rights > 0 and len(results) == 2
+        obs, *_ = envs[0].step(actions)
+        envs[1].step(actions)
+        reset = torch.zeros_like(reset)
+    assert rights > 0  # the ranking's first choice was taken where it could be
+    lone = [Case(0, 1, 30, 1, "lifelong-mazes")]
+    env = eval_env(lone, observation="follower")
+    obs, _ = env.reset()
+    with torch.no_grad():
+        policy.actor.bias.zero_()  # uniform: every draw differs
+    seeds = torch.tensor([7])
+    shielded, sampled = shielded_act_fn(policy, env, False, seeds), policy_act_fn(policy, False, seeds)
+    state = policy.initial_state(1, 1)
+    flags = torch.ones(1, 1, dtype=torch.bool)
+    free_draws = 0
+    for step in range(30):
+        a, _ = shielded(obs, state, flags, flags, step)
+        b, _ = sampled(obs, state, flags, flags, step)
+        if bool(env.obstacles[0, env.pos[0, 0] + env.moves[b[0, 0]]] == 0):
+            assert int(a[0, 0]) == int(b[0, 0])
+            free_draws += 1
+        obs, *_ = env.step(a)
+    assert free_draws > 10

@@ -70,15 +70,14 @@ def shielded_act_fn(policy: ActorCritic, env: GridEnv, greedy: bool, seeds: torc
     if not isinstance(policy, ActorCritic):
         raise ValueError(f"shield: needs an actor-critic policy (PPO, imitation), not {type(policy).__name__}")
     policy.eval()
-    width = getattr(policy, "noise_per_agent", NUM_ACTIONS)
     shield = PIBT(env, seeds, random_ties=False)
 
     @torch.no_grad()
     def act(obs, state, reset, active, step):
         logits, _, state = policy(obs, state, reset, active)  # (B, N, 5)
         scores = torch.log_softmax(logits.float(), -1)
-        if not greedy:
-            scores = scores + gumbel_noise(seeds, step, obs.shape[1], width)[..., :NUM_ACTIONS].to(obs.device)
+        if not greedy:  # the noise policy_act_fn draws its action with: its first choice is that action
+            scores = scores + gumbel_noise(seeds, step, obs.shape[1], NUM_ACTIONS).to(obs.device)
         return shield.actions(preferences=(-scores).double().cpu().numpy()), state
 
     return act
