@@ -308,11 +308,15 @@ def check_prerequisites(specs: list[RunSpec], out: Path, ordered: bool) -> None:
                          f"(sweep {first} first)")  # fmt: skip
 
 
-def _can_start(spec: RunSpec, out: Path, todo: list[RunSpec], running: dict) -> bool:
+def _can_start(spec: RunSpec, out: Path, todo: list[RunSpec], running: dict, work: Path | None = None) -> bool:
     """Whether ``spec``'s prerequisite (if any) has finished; one that failed in this sweep (neither to do,
-    running nor finished) lets the run start, so that it fails with the reason."""
+    running here, running in another sweep on ``work`` nor finished) lets the run start, so that it fails
+    with the reason."""
     before = prerequisite(spec)
-    return before is None or finished(out, before) is not None or (before not in todo and before.name not in running)
+    if before is None or finished(out, before) is not None:
+        return True
+    elsewhere = work is not None and held_elsewhere(work, before.name)  # a second sweep trains it: wait for it
+    return before not in todo and before.name not in running and not elsewhere
 
 
 def prerequisite(spec: RunSpec) -> RunSpec | None:
@@ -572,7 +576,7 @@ def run_sweep(specs: list[RunSpec], out: Path, work: Path, jobs: int, total_step
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         while (todo or running) and not stopping["signum"]:
-            while len(running) < jobs and (ready := [s for s in todo if _can_start(s, out, todo, running)]):
+            while len(running) < jobs and (ready := [s for s in todo if _can_start(s, out, todo, running, work)]):
                 spec = ready[0]
                 todo.remove(spec)
                 lock = claim(work, spec.name)

@@ -502,6 +502,10 @@ def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evalu
     assert sweep._can_start(imitate, out, [imitate, tune], {})
     assert not sweep._can_start(tune, out, [imitate, tune], {})  # its imitation is still to do
     assert not sweep._can_start(tune, out, [tune], {imitate.name: 0})  # or running
+    held = sweep.claim(tmp_path / "work", imitate.name)  # or trained by a second sweep on the same work folder
+    assert not sweep._can_start(tune, out, [tune], {}, tmp_path / "work")
+    held.close()
+    assert sweep._can_start(tune, out, [tune], {}, tmp_path / "work")  # (that sweep stopped: it fails with why)
     with pytest.raises(ValueError, match=r"starts from imitation-follower-follower-gru-s1's policy, and .* not exist"):
         sweep.run_one(tune, tmp_path / "work", out, None, 1)
 
