@@ -387,6 +387,11 @@ def _render(args: argparse.Namespace) -> int:
         raise ValueError(f"out: {args.out} must end in .svg or .gif")
     check_writable(Path(args.out), "out", is_dir=False)
     from .tasks import MAP_SETS, check_policy_fits
+    from .threads import set_threads
+
+    # As in eval: beside a busy process torch's thread per core spins (24 steps of 64 agents on a maze took
+    # 32.9 s with 2 threads and 9.1 s with 1, beside three trainings on 2 cores; measured).
+    set_threads(args.threads)
 
     map_text = _read_map(args.map) if args.map else None
     suite = suite_name(args.suite) if args.suite else None
@@ -686,6 +691,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--steps", type=int, help="episode limit (default: 2L + 100, or 256 with --map)")
     ren.add_argument("--greedy", action="store_true")
     ren.add_argument("--shield", choices=["pibt"], help="the policy's choices through CS-PIBT (see eval --shield)")
+    ren.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: adapt to the load)")
     ren.add_argument("--out", default="episode.svg", help="*.svg or *.gif")
     ren.set_defaults(func=_render)
     mem = sub.add_parser("analyze-memory", help="memory cosine distance against grid distance of the two agents")

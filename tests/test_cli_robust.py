@@ -68,6 +68,7 @@ ERROR_ROWS = [
     (["render", "--scripted", "random", "--out", "a_file/x.svg"], "is a file, not a folder"),
     (["render", "--scripted", "random", "--out", "x.png"], "must end in .svg or .gif"),
     (["render", "--scripted", "pibt", "--shield", "pibt", "--out", "x.svg"], "shield: shields a --checkpoint policy"),
+    (["render", "--scripted", "random", "--threads", "-1", "--out", "x.svg"], "threads: expected 0"),
     (["analyze-memory", "--checkpoint", str(CHECKPOINT), "--out", "a_file/m"], "is a file, not a folder"),
     (["sweep", "--cores", "srmt,lstm", "--dry-run"], "cores: unknown lstm"),
     (["sweep", "--regimes", "nope", "--dry-run"], "regimes: unknown nope"),

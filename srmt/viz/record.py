@@ -10,6 +10,7 @@ import torch
 from ..envs.grid import GridEnv
 from ..episodes import EpisodeTracker
 from ..eval.runner import ActFn
+from ..threads import adapt_threads
 
 
 @dataclass
@@ -43,6 +44,7 @@ def record_episode(env: GridEnv, act: ActFn, state: torch.Tensor, memory_dim: in
     episodes = EpisodeTracker(env, info)
     step = 0
     while not bool(episodes.recorded[0]):
+        adapt_threads()
         actions, state = act(obs, state, episodes.reset, episodes.active, step)
         if memory_dim:
             memories.append(state[0, :n, :memory_dim].cpu().numpy())
