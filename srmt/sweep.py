@@ -308,15 +308,14 @@ def check_prerequisites(specs: list[RunSpec], out: Path, ordered: bool) -> None:
                          f"(sweep {first} first)")  # fmt: skip
 
 
-def _can_start(spec: RunSpec, out: Path, todo: list[RunSpec], running: dict, work: Path | None = None) -> bool:
+def _can_start(spec: RunSpec, out: Path, todo: list[RunSpec], running: dict, work: Path) -> bool:
     """Whether ``spec``'s prerequisite (if any) has finished; one that failed in this sweep (neither to do,
     running here, running in another sweep on ``work`` nor finished) lets the run start, so that it fails
     with the reason."""
     before = prerequisite(spec)
     if before is None or finished(out, before) is not None:
         return True
-    elsewhere = work is not None and held_elsewhere(work, before.name)  # a second sweep trains it: wait for it
-    return before not in todo and before.name not in running and not elsewhere
+    return before not in todo and before.name not in running and not held_elsewhere(work, before.name)
 
 
 def prerequisite(spec: RunSpec) -> RunSpec | None:

@@ -492,22 +492,22 @@ def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evalu
     from srmt.imitation.config import ImitationConfig
 
     imitate, tune = (RunSpec(r, "follower", "gru", 1) for r in ("imitation-follower", "imitation-follower-ppo"))
-    out = tmp_path / "out"
+    out, work = tmp_path / "out", tmp_path / "work"
     with pytest.raises(ValueError, match=r"^regimes: imitation-follower-ppo-follower-gru-s1 start\(s\) from a run "
                        r"neither finished in .* nor in this sweep \(sweep imitation-follower first\)$"):  # fmt: skip
         sweep.check_prerequisites([tune], out, ordered=True)
     sweep.check_prerequisites([imitate, tune], out, ordered=True)  # the scheduler runs the imitation first
     with pytest.raises(ValueError, match=r"from a run not finished in"):
         sweep.check_prerequisites([imitate, tune], out, ordered=False)
-    assert sweep._can_start(imitate, out, [imitate, tune], {})
-    assert not sweep._can_start(tune, out, [imitate, tune], {})  # its imitation is still to do
-    assert not sweep._can_start(tune, out, [tune], {imitate.name: 0})  # or running
-    held = sweep.claim(tmp_path / "work", imitate.name)  # or trained by a second sweep on the same work folder
-    assert not sweep._can_start(tune, out, [tune], {}, tmp_path / "work")
+    assert sweep._can_start(imitate, out, [imitate, tune], {}, work)
+    assert not sweep._can_start(tune, out, [imitate, tune], {}, work)  # its imitation is still to do
+    assert not sweep._can_start(tune, out, [tune], {imitate.name: 0}, work)  # or running
+    held = sweep.claim(work, imitate.name)  # or trained by a second sweep on the same work folder
+    assert not sweep._can_start(tune, out, [tune], {}, work)
     held.close()
-    assert sweep._can_start(tune, out, [tune], {}, tmp_path / "work")  # (that sweep stopped: it fails with why)
+    assert sweep._can_start(tune, out, [tune], {}, work)  # (that sweep stopped: it fails with why)
     with pytest.raises(ValueError, match=r"starts from imitation-follower-follower-gru-s1's policy, and .* not exist"):
-        sweep.run_one(tune, tmp_path / "work", out, None, 1)
+        sweep.run_one(tune, work, out, None, 1)
 
     # The chain on a small task: the two regimes' roles with the Bottleneck's configs.
     small = replace(preset("bottleneck-sparse"), num_envs=16, rollout=16, eval_every=0, threads=1, log_every=1,
@@ -518,10 +518,10 @@ def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evalu
     monkeypatch.setattr(sweep, "regime_config", lambda spec, *_: configs[spec.regime])
     monkeypatch.setitem(sweep.TEST_SUITES, "imitation-follower", ("custom", [3]))
     monkeypatch.setitem(sweep.TEST_SUITES, "imitation-follower-ppo", ("custom", [3]))
-    sweep.run_one(imitate, tmp_path / "work", out, None, 1)
-    assert sweep._can_start(tune, out, [tune], {})
-    summary = sweep.run_one(tune, tmp_path / "work", out, None, 1)
-    started = json.loads((tmp_path / "work" / tune.name / "config.json").read_text())["init_from"]
+    sweep.run_one(imitate, work, out, None, 1)
+    assert sweep._can_start(tune, out, [tune], {}, work)
+    summary = sweep.run_one(tune, work, out, None, 1)
+    started = json.loads((work / tune.name / "config.json").read_text())["init_from"]
     assert started == str(out / "best" / f"{imitate.name}.pt")
     assert summary["algorithm"] == "GRU-imitation-follower-ppo" and summary["starts_from"] == imitate.name
     records = load_json(out / "records" / f"{tune.name}.json.gz")
