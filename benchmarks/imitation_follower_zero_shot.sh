@@ -2,12 +2,12 @@
 # The zero-shot tests of the imitation-then-PPO protocol (docs/RESULTS.md, "The recipe, revised before the
 # twelve runs"): every fine-tuned policy the sweep evaluated (OUT/best/imitation-follower-ppo-*.pt) on the
 # 768 validation-random episodes and on wfi_warehouse at 192 agents, instances 0-31, records into
-# OUT/zero-shot/. A policy with records is skipped, so the same command continues. Run from the repository
+# OUT/zero-shot/. A policy with records is skipped, so the same command continues; one copy per core shares the list. Run from the repository
 # root after (or beside) the sweep:
 #   bash benchmarks/imitation_follower_zero_shot.sh [OUT]      OUT: docs/results/imitation-follower
 set -euo pipefail
 OUT=${1:-docs/results/imitation-follower}
-SRMT=${SRMT:-.venv/bin/srmt}
+source "$(dirname "$0")/eval_once.sh"
 mkdir -p "$OUT/zero-shot"
 shopt -s nullglob
 policies=("$OUT"/best/imitation-follower-ppo-*.pt)
@@ -18,9 +18,7 @@ for policy in "${policies[@]}"; do
   algorithm=$algorithm-imitation-follower-ppo
   random=$OUT/zero-shot/$name-random.json.gz
   warehouse=$OUT/zero-shot/$name-warehouse192.json.gz
-  [[ -f $random ]] || $SRMT eval --checkpoint "$policy" --suite validation-random --algorithm "$algorithm" \
-    --threads 1 --out "$random"
-  [[ -f $warehouse ]] || $SRMT eval --checkpoint "$policy" --suite wfi_warehouse --agents 192 --maps 0-31 \
-    --algorithm "$algorithm" --threads 1 --out "$warehouse"
-  rm -f "$OUT/zero-shot/$name"-*.csv  # the records are the data
+  eval_once "$random" --checkpoint "$policy" --suite validation-random --algorithm "$algorithm"
+  eval_once "$warehouse" --checkpoint "$policy" --suite wfi_warehouse --agents 192 --maps 0-31 \
+    --algorithm "$algorithm"
 done
