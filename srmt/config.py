@@ -96,6 +96,14 @@ class TrainConfig:
     """PPO: updates at the run's start in which only the value head learns (the policy, its encoder and
     core stay as they are, the learning rate is not adapted): a policy fine-tuned from --init-from is then
     not pushed around by the advantages of an untrained critic"""
+    kickstart: float = 0.0
+    """PPO: the weight, at the run's start, of the cross-entropy to the expert's actions (--expert, which sees
+    the whole map) in the loss (kickstarting, Schmitt et al. 2018): the expert labels every rollout step, the
+    loss adds weight x mean over active agent-steps of -log pi(expert's action), and the weight falls linearly
+    to 0 over kickstart_steps agent-steps, so the teacher holds a fine-tuned policy at first and then lets go
+    (0: plain PPO)"""
+    kickstart_steps: int = 0
+    """PPO: agent-steps from the run's start over which the kickstart weight falls to 0"""
     init_algo: str = ""
     """set from init_from's checkpoint: the algorithm(s) that trained the starting weights (records name
     the run's algorithm e.g. imitation+ppo)"""
@@ -111,7 +119,8 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
-        for name in ("eval_every", "stop_when_solved", "threads", "critic_warmup", "instances_per_map"):
+        for name in ("eval_every", "stop_when_solved", "threads", "critic_warmup", "instances_per_map",
+                     "kickstart_steps"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be 0 or more, got {getattr(self, name)}")
         for name in ("lr", "lr_min", "lr_max", "target_kl", "clip", "value_clip"):
@@ -144,7 +153,13 @@ class TrainConfig:
             self.qplex.validate()
         if self.algo == "mamba":
             self.mamba.validate()
-        if self.algo == "imitation":
+        if not self.kickstart >= 0:
+            raise ValueError(f"kickstart: must be 0 or more, got {self.kickstart}")
+        if self.kickstart and self.algo != "ppo":
+            raise ValueError(f"kickstart: adds the expert's cross-entropy to PPO's loss; algo {self.algo} has none")
+        if self.kickstart and not self.kickstart_steps:
+            raise ValueError("kickstart: needs --kickstart-steps, the agent-steps over which its weight falls to 0")
+        if self.algo == "imitation" or self.kickstart:
             self.imitation.validate()
             from .envs.observe import PLANNED
 

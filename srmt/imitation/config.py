@@ -12,9 +12,10 @@ EXPERTS = ("pibt", "pibt-ordered", "pibt-follower")
 @dataclass(frozen=True)
 class ImitationConfig:
     expert: str = "pibt"
-    """imitation: the planner whose actions are the labels (pibt: srmt/scripted.py, sees the whole map;
-    pibt-ordered: the same with ties among equally close cells by the move order, not drawn; pibt-follower:
-    pibt-ordered whose agents try their Follower planner's waypoint first, needs --observation follower)"""
+    """imitation, and PPO's --kickstart: the planner whose actions are the labels (pibt: srmt/scripted.py, sees
+    the whole map; pibt-ordered: the same with ties among equally close cells by the move order, not drawn;
+    pibt-follower: pibt-ordered whose agents try their Follower planner's waypoint first, needs --observation
+    follower)"""
     bc_rounds: int = 2
     """imitation: rounds in which the expert drives every environment (behaviour cloning)"""
     beta_decay: float = 0.5

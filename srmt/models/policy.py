@@ -71,12 +71,16 @@ class ActorCritic(nn.Module):
     def evaluate(self, obs, actions, state, reset, active):
         """For the PPO update: obs (T, B, N, C, S, S), actions (T, B, N), the core state before the
         first step, reset/active (T, B, N). The encoder and heads run on all T*B*N at once; the core is
-        unrolled from ``state``. Returns log_prob, entropy, value, each (T, B, N)."""
+        unrolled from ``state``. Returns log_prob, entropy, value, each (T, B, N); with actions
+        (T, B, N, K), K actions per agent-step scored in one pass (the taken and the expert's), log_prob
+        is (T, B, N, K)."""
         x = self.encoder(obs)  # (T, B, N, D)
         y, _ = self.core.unroll(x, state, reset, active)
         log_probs = torch.log_softmax(self.actor(y), -1)  # (T, B, N, 5)
         entropy = -(log_probs.exp() * log_probs).sum(-1)
-        return log_probs.gather(-1, actions[..., None]).squeeze(-1), entropy, self.critic(y).squeeze(-1)
+        several = actions.dim() == log_probs.dim()
+        log_prob = log_probs.gather(-1, actions if several else actions[..., None])
+        return log_prob if several else log_prob.squeeze(-1), entropy, self.critic(y).squeeze(-1)
 
 
 def choose_actions(logits: torch.Tensor, greedy: bool = False, generator: torch.Generator | None = None,

@@ -1,7 +1,8 @@
 """PPO: rollout -> GAE -> epochs of minibatches of whole environments -> clipped loss; the learning
 rate by a schedule or adapted to the measured KL (once an update, or after every minibatch as
-sample-factory's ``kl_adaptive_minibatch``). ``PPO.update`` is the whole algorithm; the run loop
-(``srmt.loop``) does the rest."""
+sample-factory's ``kl_adaptive_minibatch``). With ``kickstart`` the expert labels the rollout and its
+cross-entropy joins the loss with a weight that falls to 0 (kickstarting). ``PPO.update`` is the whole
+algorithm; the run loop (``srmt.loop``) does the rest."""
 
 from __future__ import annotations
 
@@ -15,12 +16,14 @@ from ..loop import Learner, NonFinite, fused_adam
 from ..models.policy import ActorCritic
 from ..threads import adapt_threads
 from .gae import gae
-from .loss import ppo_loss
+from .loss import masked_mean, ppo_loss
 from .rollout import Rollout, RolloutWorker
 
 
 class PPO(Learner):
-    LOSS_KEYS = ("policy", "value", "entropy", "approx_kl", "kl", "clip_frac", "grad_norm")
+    # the last three with --kickstart alone
+    LOSS_KEYS = ("policy", "value", "entropy", "approx_kl", "kl", "clip_frac", "grad_norm", "kickstart_weight",
+                 "expert_ce", "expert_agreement")  # fmt: skip
     DISTRIBUTED = True
 
     def __init__(self, cfg: TrainConfig, env, device: torch.device, ctx: distributed.Context):
@@ -33,16 +36,31 @@ class PPO(Learner):
 
     def start(self, env_seed: int, update: int) -> None:
         cfg = self.cfg
-        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, update * cfg.rollout)
+        expert = cfg.imitation.expert if cfg.kickstart else ""  # (dropped at the first update without labels)
+        self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, update * cfg.rollout,
+                                    expert=expert)  # fmt: skip
+
+    def kickstart_weight(self, update: int) -> float:
+        """The expert cross-entropy's weight in update ``update``: ``kickstart`` falling linearly to 0 over
+        ``kickstart_steps`` agent-steps."""
+        cfg = self.cfg
+        if not cfg.kickstart:
+            return 0.0
+        done = update * cfg.rollout * float(self.all_sum(self.env.exists.sum().float()))  # agent-steps before it
+        return cfg.kickstart * max(0.0, 1.0 - done / cfg.kickstart_steps)
 
     def update(self, update: int, total_updates: int) -> dict[str, float]:
         """Collect a rollout, advantages, the optimiser steps, the learning rate."""
         cfg = self.cfg
         adapt_threads()
-        rollout = self.worker.collect(cfg.rollout)
+        kickstart = self.kickstart_weight(update)
+        rollout = self.worker.collect(cfg.rollout, label=kickstart > 0)
         adv, ret = gae(rollout.reward, rollout.value, rollout.ends, rollout.next_value, cfg.gamma, cfg.gae_lambda)
         warmup = update < cfg.critic_warmup
-        losses = self._optimise(rollout, adv, ret, critic_only=warmup)
+        losses = self._optimise(rollout, adv, ret, critic_only=warmup, kickstart=kickstart)
+        if rollout.expert is not None:
+            same = self.all_sum(((rollout.actions == rollout.expert) & rollout.active).sum().float())
+            losses["expert_agreement"] = float(same / self.all_sum(rollout.active.sum().float()).clamp(min=1))
         losses["kl"] = self._kl_after_update(rollout)
         if warmup:
             pass  # the policy did not move: its KL says nothing about the learning rate
@@ -53,10 +71,11 @@ class PPO(Learner):
         return losses
 
     def _optimise(
-        self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor, critic_only: bool = False
+        self, r: Rollout, adv: torch.Tensor, ret: torch.Tensor, critic_only: bool = False, kickstart: float = 0.0
     ) -> dict[str, float]:
-        """Epochs of minibatch steps on the clipped loss; with ``critic_only``, steps of the value loss on
-        the value head alone (the encoder and core features it reads are held fixed)."""
+        """Epochs of minibatch steps on the clipped loss (plus ``kickstart`` x the cross-entropy to
+        ``r.expert``); with ``critic_only``, steps of the value loss on the value head alone (the encoder
+        and core features it reads are held fixed)."""
         cfg = self.cfg
         critic = {id(p) for p in self.policy.critic.parameters()}
         B, first = self.env.B, self.env.env_offset
@@ -71,19 +90,27 @@ class PPO(Learner):
             for chunk in order.chunk(cfg.minibatches):
                 ids = chunk[(chunk >= first) & (chunk < first + B)] - first
                 # Whole environments: every agent and every step, the core unrolled from the stored state.
-                logp, ent, value = self.policy.evaluate(r.obs[:, ids], r.actions[:, ids], r.state0[ids],
+                scored = r.actions[:, ids] if not kickstart else torch.stack([r.actions[:, ids], r.expert[:, ids]], -1)
+                logp, ent, value = self.policy.evaluate(r.obs[:, ids], scored, r.state0[ids],
                                                         r.reset[:, ids], r.active[:, ids])  # fmt: skip
+                if kickstart:
+                    logp, expert_logp = logp.unbind(-1)  # (T, b, N) each
                 parts = ppo_loss(
                     logp, ent, value, r.log_prob[:, ids], r.value[:, ids], adv[:, ids], ret[:, ids], mask[:, ids],
                     clip=cfg.clip, value_clip=cfg.value_clip, value_coef=cfg.value_coef,
                     entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages,
                     all_sum=self.all_sum,
                 )  # fmt: skip
+                total = parts.total
+                if kickstart:
+                    expert_ce = masked_mean(-expert_logp, mask[:, ids], self.all_sum)
+                    total = total + kickstart * expert_ce
+                    sums["expert_ce"] = sums.get("expert_ce", 0.0) + float(self.all_sum(expert_ce.detach()))
                 parts = type(parts)(*[self.all_sum(v) if k else v for k, v in enumerate(parts)])  # whole-batch values
-                if not torch.isfinite(parts.total):
+                if not torch.isfinite(total):
                     raise NonFinite("the loss")
                 self.optimizer.zero_grad(set_to_none=True)
-                (cfg.value_coef * parts.value if critic_only else parts.total).backward()
+                (cfg.value_coef * parts.value if critic_only else total).backward()
                 distributed.all_sum_grads(params, self.ctx)
                 if critic_only:
                     for p in params:
@@ -102,7 +129,10 @@ class PPO(Learner):
                     sums[key] = sums.get(key, 0.0) + float(v.detach())
                 sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
                 n += 1
-        return {k: v / n for k, v in sums.items()}
+        out = {k: v / n for k, v in sums.items()}
+        if kickstart:
+            out["kickstart_weight"] = kickstart
+        return out
 
     @torch.no_grad()
     def _kl_after_update(self, r: Rollout, max_agents: int = 128) -> float:
