@@ -38,6 +38,7 @@ from .runfolder import Interrupted, prepare_run_folder, stop_signals
 from .runlog import RunLog
 from .tasks import check_observation, get_task, make_train_env, train_map_cases
 from .threads import set_threads, threads_per_job
+from .training import algo_label
 
 
 class TrainingError(RuntimeError):
@@ -199,8 +200,7 @@ class TrainingRun:
         except RuntimeError:
             raise ValueError(f"init_from: the {trained.algo} policy of {source['path']} does not fit a {cfg.algo} "
                              "learner's network") from None  # fmt: skip
-        before = f"{trained.init_algo}+{trained.algo}" if trained.init_algo else trained.algo
-        return replace(cfg, init_algo=before)
+        return replace(cfg, init_algo=algo_label(trained))
 
     @property
     def policy(self) -> nn.Module:

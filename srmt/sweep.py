@@ -58,8 +58,10 @@ ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "auth
                        "paper-sf+their-instances")  # fmt: skip
 REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", *ONE_SETTING_REGIMES,
            "crowd", "lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo",
+           "imitation-follower-kickstart",
            "smoke")  # fmt: skip
-LIFELONG_REGIMES = ("lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo")
+LIFELONG_REGIMES = ("lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo",
+                    "imitation-follower-kickstart")  # fmt: skip
 # Imitation then PPO (docs/RESULTS.md, "Imitation of PIBT, then PPO"): imitation-follower imitates PIBT on
 # Follower's observation for 20 rounds (2,621,440 labelled agent-steps), where the pilot's training-map curve
 # flattened; imitation-follower-ppo fine-tunes that run's evaluated policy with FollowerLite's PPO for
@@ -68,7 +70,11 @@ LIFELONG_REGIMES = ("lifelong", "follower", "imitation", "imitation-follower", "
 IMITATION_ROUNDS = 20
 FINE_TUNE_STEPS = 8_192_000
 CRITIC_WARMUP_UPDATES = 20
-FINE_TUNES = {"imitation-follower-ppo": "imitation-follower"}  # regime -> the regime of the run it starts from
+# imitation-follower-kickstart: the same fine-tuning with the teacher (PIBT) kept in the loss, its weight falling
+# from 1 to 0 over the first half (docs/RESULTS.md, "Keeping the teacher in the loss: kickstarting").
+KICKSTART, KICKSTART_STEPS = 1.0, FINE_TUNE_STEPS // 2
+FINE_TUNES = {"imitation-follower-ppo": "imitation-follower", "imitation-follower-kickstart": "imitation-follower"}
+# (regime -> the regime of the run it starts from)
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "
@@ -101,6 +107,8 @@ REGIME_DOCS = {
     "imitation-follower-ppo": f"FollowerLite's PPO (the follower regime) from the imitation-follower run's "
     f"evaluated policy, {FINE_TUNE_STEPS:,} agent-steps, the value head alone for the first {CRITIC_WARMUP_UPDATES} "
     "updates; needs that run finished (sweep both regimes together: each seed's imitation runs come first)",
+    "imitation-follower-kickstart": f"the imitation-follower-ppo regime with PIBT's cross-entropy in the PPO loss "
+    f"(kickstarting), its weight falling from {KICKSTART:g} to 0 over the first {KICKSTART_STEPS:,} agent-steps",
     "smoke": "the smoke preset (one agent, a 5-cell corridor): for testing the runner",
 }
 TRANSFORMER_CORES = ("srmt", "rmt", "attention")
@@ -185,8 +193,10 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
             base = preset("follower-lite")
             model = base.model if spec.core == "empty" else follower_model(spec.core)
             steps = total_steps or base.total_steps
-        elif spec.regime == "imitation-follower-ppo":  # the imitation run's network; run_one sets init_from
+        elif spec.regime in FINE_TUNES:  # the imitation run's network; run_one sets init_from
             base = replace(preset("follower-lite"), critic_warmup=CRITIC_WARMUP_UPDATES)
+            if spec.regime == "imitation-follower-kickstart":
+                base = replace(base, kickstart=KICKSTART, kickstart_steps=KICKSTART_STEPS)
             model, steps = follower_model(spec.core), total_steps or FINE_TUNE_STEPS
         else:
             base = preset("lifelong-mazes-small")

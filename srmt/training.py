@@ -21,9 +21,10 @@ def method_name(cfg: TrainConfig) -> str:
 
 
 def algo_label(cfg: TrainConfig) -> str:
-    """The algorithm in records: ``ppo``, ``imitation``, or a chain such as ``imitation+ppo`` for a run
-    that started from another's weights."""
-    return f"{cfg.init_algo}+{cfg.algo}" if cfg.init_algo else cfg.algo
+    """The algorithm in records: ``ppo``, ``imitation``, ``ppo-kickstart`` (PPO with the expert's
+    cross-entropy), or a chain such as ``imitation+ppo`` for a run that started from another's weights."""
+    algo = f"{cfg.algo}-kickstart" if cfg.kickstart else cfg.algo
+    return f"{cfg.init_algo}+{algo}" if cfg.init_algo else algo
 
 
 def build_policy(cfg: TrainConfig) -> nn.Module:

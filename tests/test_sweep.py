@@ -486,6 +486,20 @@ def test_imitation_follower_regimes_imitate_on_followers_observation_then_fine_t
     assert empty.hidden == MODEL_SIZES["lifelong"].hidden  # one network for every core, not FollowerLite's
 
 
+def test_the_kickstart_regime_is_the_fine_tuning_with_the_teacher_in_the_loss_and_starts_from_the_same_run():
+    from srmt.sweep import FINE_TUNE_STEPS, prerequisite
+
+    tune = regime_config(RunSpec("imitation-follower-ppo", "follower", "rmt", 3))
+    kick = regime_config(RunSpec("imitation-follower-kickstart", "follower", "rmt", 3))
+    assert replace(kick, kickstart=0.0, kickstart_steps=0) == tune  # nothing else differs
+    assert (kick.kickstart, kick.kickstart_steps, kick.imitation.expert) == (1.0, FINE_TUNE_STEPS // 2, "pibt")
+    spec = RunSpec("imitation-follower-kickstart", "follower", "rmt", 3)
+    assert prerequisite(spec) == RunSpec("imitation-follower", "follower", "rmt", 3)
+    from srmt.training import algo_label
+
+    assert algo_label(replace(kick, init_algo="imitation")) == "imitation+ppo-kickstart"
+
+
 def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evaluated_policy(tmp_path, monkeypatch):
     from srmt import sweep
     from srmt.checkpoint import load_checkpoint
