@@ -73,8 +73,8 @@ CRITIC_WARMUP_UPDATES = 20
 # imitation-follower-kickstart: the same fine-tuning with the teacher (PIBT) kept in the loss, its weight falling
 # from 1 to 0 over the first half (docs/RESULTS.md, "Keeping the teacher in the loss: kickstarting").
 KICKSTART, KICKSTART_STEPS = 1.0, FINE_TUNE_STEPS // 2
+# regime -> the regime of the run it starts from
 FINE_TUNES = {"imitation-follower-ppo": "imitation-follower", "imitation-follower-kickstart": "imitation-follower"}
-# (regime -> the regime of the run it starts from)
 REGIME_DOCS = {
     "ours": "the bottleneck-<reward> presets (fresh instances, the paper's model as described)",
     "paper": "the bottleneck-<reward>-paper hyper-parameters and the reference code's behaviours: one fixed "

@@ -39,6 +39,7 @@ class PPO(Learner):
         expert = cfg.imitation.expert if cfg.kickstart else ""  # (dropped at the first update without labels)
         self.worker = RolloutWorker(self.env, self.policy, cfg.gamma, env_seed, cfg.seed, update * cfg.rollout,
                                     expert=expert)  # fmt: skip
+        self.agents = float(self.all_sum(self.env.exists.sum().float()))  # over all processes, as the loop counts
 
     def kickstart_weight(self, update: int) -> float:
         """The expert cross-entropy's weight in update ``update``: ``kickstart`` falling linearly to 0 over
@@ -46,7 +47,7 @@ class PPO(Learner):
         cfg = self.cfg
         if not cfg.kickstart:
             return 0.0
-        done = update * cfg.rollout * float(self.all_sum(self.env.exists.sum().float()))  # agent-steps before it
+        done = update * cfg.rollout * self.agents  # agent-steps before it
         return cfg.kickstart * max(0.0, 1.0 - done / cfg.kickstart_steps)
 
     def update(self, update: int, total_updates: int) -> dict[str, float]:
