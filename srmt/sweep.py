@@ -57,11 +57,11 @@ PAPER_SETTINGS = ("paper-lr", "paper-batch", "sf-batch", "paper-advantages", "pa
 ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "authors-net-sf+their-instances",
                        "paper-sf+their-instances")  # fmt: skip
 REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", *ONE_SETTING_REGIMES,
-           "crowd", "lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo",
-           "imitation-follower-kickstart",
+           "crowd", "lifelong", "follower", "follower-kickstart", "imitation", "imitation-follower",
+           "imitation-follower-ppo", "imitation-follower-kickstart",
            "smoke")  # fmt: skip
-LIFELONG_REGIMES = ("lifelong", "follower", "imitation", "imitation-follower", "imitation-follower-ppo",
-                    "imitation-follower-kickstart")  # fmt: skip
+LIFELONG_REGIMES = ("lifelong", "follower", "follower-kickstart", "imitation", "imitation-follower",
+                    "imitation-follower-ppo", "imitation-follower-kickstart")  # fmt: skip
 # Imitation then PPO (docs/RESULTS.md, "Imitation of PIBT, then PPO"): imitation-follower imitates PIBT on
 # Follower's observation for 20 rounds (2,621,440 labelled agent-steps), where the pilot's training-map curve
 # flattened; imitation-follower-ppo fine-tunes that run's evaluated policy with FollowerLite's PPO for
@@ -71,7 +71,9 @@ IMITATION_ROUNDS = 20
 FINE_TUNE_STEPS = 8_192_000
 CRITIC_WARMUP_UPDATES = 20
 # imitation-follower-kickstart: the same fine-tuning with the teacher (PIBT) kept in the loss, its weight falling
-# from 1 to 0 over the first half (docs/RESULTS.md, "Keeping the teacher in the loss: kickstarting").
+# from 1 to 0 over the first half (docs/RESULTS.md, "Keeping the teacher in the loss: kickstarting");
+# follower-kickstart: the follower regime's PPO from scratch with the same teacher over the same first
+# agent-steps, imitation and fine-tuning in one run.
 KICKSTART, KICKSTART_STEPS = 1.0, FINE_TUNE_STEPS // 2
 # regime -> the regime of the run it starts from
 FINE_TUNES = {"imitation-follower-ppo": "imitation-follower", "imitation-follower-kickstart": "imitation-follower"}
@@ -99,6 +101,9 @@ REGIME_DOCS = {
     "follower": "the follower-lite preset (FollowerLite's training: Follower's observation, reward and PPO settings, "
     "64 agents on the training mazes, 20,447,232 agent-steps); core empty is FollowerLite's network "
     "(FollowerLite-ours), the other cores the lifelong size on Follower's observation; tested on lifelong-mazes",
+    "follower-kickstart": f"the follower regime with PIBT's cross-entropy in the PPO loss from the first step "
+    f"(kickstarting from scratch), its weight falling from {KICKSTART:g} to 0 over the first {KICKSTART_STEPS:,} "
+    "agent-steps",
     "imitation": "the imitation-lifelong-mazes preset (imitation of PIBT on the training mazes, 64 agents: behaviour "
     "cloning then DAgger, 60 rounds of 128 steps), tested on lifelong-mazes; its parks leave the aggregate of "
     "labelled rounds behind (a run resumed from one starts a new aggregate)",
@@ -189,8 +194,10 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
                                model=follower_model(spec.core))  # fmt: skip
             return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
                            model=replace(base.model, core=spec.core), stop_when_solved=0)  # fmt: skip
-        if spec.regime == "follower":
+        if spec.regime in ("follower", "follower-kickstart"):
             base = preset("follower-lite")
+            if spec.regime == "follower-kickstart":
+                base = replace(base, kickstart=KICKSTART, kickstart_steps=KICKSTART_STEPS)
             model = base.model if spec.core == "empty" else follower_model(spec.core)
             steps = total_steps or base.total_steps
         elif spec.regime in FINE_TUNES:  # the imitation run's network; run_one sets init_from

@@ -500,6 +500,24 @@ def test_the_kickstart_regime_is_the_fine_tuning_with_the_teacher_in_the_loss_an
     assert algo_label(replace(kick, init_algo="imitation")) == "imitation+ppo-kickstart"
 
 
+def test_the_follower_kickstart_regime_is_the_follower_regime_from_scratch_with_the_teacher_in_the_loss():
+    from srmt.sweep import KICKSTART_STEPS, prerequisite
+    from srmt.training import algo_label
+
+    plain = regime_config(RunSpec("follower", "follower", "gru", 2))
+    kick = regime_config(RunSpec("follower-kickstart", "follower", "gru", 2))
+    assert replace(kick, kickstart=0.0, kickstart_steps=0) == plain  # nothing else differs
+    assert (kick.kickstart, kick.kickstart_steps, kick.imitation.expert, kick.init_from) == (
+        1.0,
+        KICKSTART_STEPS,
+        "pibt",
+        "",
+    )
+    assert prerequisite(RunSpec("follower-kickstart", "follower", "gru", 2)) is None  # from scratch
+    assert algo_label(kick) == "ppo-kickstart"
+    assert RunSpec("follower-kickstart", "follower", "empty", 1).algorithm == "EMPTY-follower-kickstart"
+
+
 def test_a_fine_tuning_run_waits_for_its_imitation_run_and_starts_from_its_evaluated_policy(tmp_path, monkeypatch):
     from srmt import sweep
     from srmt.checkpoint import load_checkpoint
