@@ -75,6 +75,7 @@ CRITIC_WARMUP_UPDATES = 20
 # follower-kickstart: the follower regime's PPO from scratch with the same teacher over the same first
 # agent-steps, imitation and fine-tuning in one run.
 KICKSTART, KICKSTART_STEPS = 1.0, FINE_TUNE_STEPS // 2
+KICKSTARTED = {"follower-kickstart": "follower", "imitation-follower-kickstart": "imitation-follower-ppo"}  # -> base
 # regime -> the regime of the run it starts from
 FINE_TUNES = {"imitation-follower-ppo": "imitation-follower", "imitation-follower-kickstart": "imitation-follower"}
 REGIME_DOCS = {
@@ -187,6 +188,9 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
     if spec.regime in LIFELONG_REGIMES:
         if baseline:
             raise ValueError(f"cores: {spec.core} has no lifelong preset; the {spec.regime} regime trains PPO's cores")
+        if spec.regime in KICKSTARTED:  # its base regime with the teacher in the loss, nothing else changed
+            cfg = regime_config(replace(spec, regime=KICKSTARTED[spec.regime]), total_steps, threads)
+            return replace(cfg, kickstart=KICKSTART, kickstart_steps=KICKSTART_STEPS)
         if spec.regime in ("imitation", "imitation-follower"):  # its own rounds and evaluations (every 5 rounds)
             base = preset("imitation-lifelong-mazes")
             if spec.regime == "imitation-follower":
@@ -194,16 +198,12 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
                                model=follower_model(spec.core))  # fmt: skip
             return replace(base, seed=spec.seed, threads=threads, total_steps=total_steps or base.total_steps,
                            model=replace(base.model, core=spec.core), stop_when_solved=0)  # fmt: skip
-        if spec.regime in ("follower", "follower-kickstart"):
+        if spec.regime == "follower":
             base = preset("follower-lite")
-            if spec.regime == "follower-kickstart":
-                base = replace(base, kickstart=KICKSTART, kickstart_steps=KICKSTART_STEPS)
             model = base.model if spec.core == "empty" else follower_model(spec.core)
             steps = total_steps or base.total_steps
         elif spec.regime in FINE_TUNES:  # the imitation run's network; run_one sets init_from
             base = replace(preset("follower-lite"), critic_warmup=CRITIC_WARMUP_UPDATES)
-            if spec.regime == "imitation-follower-kickstart":
-                base = replace(base, kickstart=KICKSTART, kickstart_steps=KICKSTART_STEPS)
             model, steps = follower_model(spec.core), total_steps or FINE_TUNE_STEPS
         else:
             base = preset("lifelong-mazes-small")
