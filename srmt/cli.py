@@ -746,8 +746,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--ship",
         metavar="DIR",
-        help="then copy the best seed's best.pt of every finished (reward, core) "
-        "of the ours regime to DIR/<core>-<reward>.pt (best by training-map evaluation)",
+        help="then copy the best seed's best.pt of every finished (regime, reward, core) to DIR "
+        "(best by training-map evaluation): <core>-<reward>.pt for the ours regime, <core>-crowd-<reward>.pt, "
+        "<core>-lifelong-mazes.pt, <core>-follower-lifelong-mazes.pt, <core>-imitation-lifelong-mazes.pt",
     )
     sw.set_defaults(func=_sweep)
     models = sub.add_parser("models", help="parameter counts of every core at every model size")

@@ -705,12 +705,13 @@ def claim(work: Path, name: str):
 
 
 def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[Path]:
-    """For every (regime, reward, core) of the ``ours``, ``crowd``, ``lifelong`` and
+    """For every (regime, reward, core) of the ``ours``, ``crowd``, ``lifelong``, ``follower`` and
     ``imitation-follower-ppo`` regimes whose seeds have all finished, copies the best seed's policy
     (``out/best/<run>.pt``, or the run folder's ``best.pt`` for runs finished before that copy existed) —
     the highest training-map evaluation, CSR then ISR, or throughput for lifelong runs; ties: the lowest
     seed; never the test suite — to ``into/<core>-<reward>.pt`` (ours), ``into/<core>-crowd-<reward>.pt``,
-    ``into/<core>-lifelong-mazes.pt`` or ``into/<core>-imitation-lifelong-mazes.pt``. Returns the files
+    ``into/<core>-lifelong-mazes.pt``, ``into/<core>-follower-lifelong-mazes.pt`` (Empty's is FollowerLite-ours)
+    or ``into/<core>-imitation-lifelong-mazes.pt``. Returns the files
     written."""
     import shutil
 
@@ -720,6 +721,7 @@ def ship_best(specs: list[RunSpec], out: Path, work: Path, into: Path) -> list[P
         "ours": "{core}-{reward}.pt",
         "crowd": "{core}-crowd-{reward}.pt",
         "lifelong": "{core}-lifelong-mazes.pt",
+        "follower": "{core}-follower-lifelong-mazes.pt",
         "imitation-follower-ppo": "{core}-imitation-lifelong-mazes.pt",
     }
     groups: dict[tuple[str, str, str], list[RunSpec]] = {}

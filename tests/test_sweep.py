@@ -213,6 +213,14 @@ def test_ship_best_takes_the_best_training_map_score_and_the_lowest_seed_on_ties
         (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
     shipped = ship_best(both, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
     assert [p.name for p in shipped] == ["gru-imitation-lifelong-mazes.pt"] and load_checkpoint(shipped[0])["seed"] == 2
+    # PPO on Follower's observation: its own name beside the lifelong regime's
+    follower = grid(["gru"], ["follower"], [1, 2], ["follower"])
+    for spec, score in zip(follower, ([1.1], [1.2])):
+        save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
+                        name=f"{spec.name}.pt")  # fmt: skip
+        (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
+    shipped = ship_best(follower, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+    assert [p.name for p in shipped] == ["gru-follower-lifelong-mazes.pt"] and load_checkpoint(shipped[0])["seed"] == 2
 
 
 def test_learning_curve_reads_the_evaluations_and_gives_the_first_solved_step(tmp_path):
