@@ -31,6 +31,7 @@ RUNS = [
     ("crowd-train", "crowd-sparse-srmt-s1", None),
     ("lifelong-train", "lifelong-follower-srmt-s1", None),
     ("follower-train", "follower-follower-empty-s1", None),
+    ("follower-train", "follower-follower-gru-s1", None),  # a memory carried on Follower's observation
 ]
 EPISODES = 6  # spread over each suite
 
