@@ -241,6 +241,13 @@ PRESETS["follower-lite"] = TrainConfig(
     entropy_coef=0.01565534270884748, eval_every=100, eval_seeds=1, checkpoint_every=50,
     model=MODEL_SIZES["follower-lite"],
 )  # fmt: skip
+# The cores on Follower's observation (sweep regime follower): FollowerLite's training, the network the
+# lifelong size (16-filter encoder into a 64-wide core) on Follower's observation (radius 3, 2 channels);
+# --core picks the core (GRU: the best decentralised policy of docs/RESULTS.md on the mazes).
+PRESETS["follower-lifelong"] = replace(
+    PRESETS["follower-lite"],
+    model=replace(MODEL_SIZES["lifelong"], core="gru", observation="follower", obs_radius=3, obs_channels=2),
+)
 # Imitation of PIBT on the lifelong mazes (srmt/imitation): the lifelong-mazes-small network; a round is
 # 128 steps (the benchmark's maze episodes) of 16 training mazes x 64 agents from a fresh start; two
 # rounds of behaviour cloning, then DAgger with the expert's share halving each round; per round

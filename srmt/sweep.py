@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .config import TrainConfig, preset
-from .models.config import MODEL_SIZES, ModelConfig, authors_model
+from .models.config import ModelConfig, authors_model
 
 # sample-factory's iteration as the authors ran it (their config: batch_size 16384 is one minibatch,
 # num_batches_per_epoch 16 of them an iteration): 16,384 environments x 2 agents x 8 steps in 16 minibatches
@@ -168,8 +168,9 @@ class RunSpec:
 
 
 def follower_model(core: str) -> ModelConfig:
-    """A core at the lifelong size on Follower's observation (its planner's path, radius 3)."""
-    return replace(MODEL_SIZES["lifelong"], core=core, observation="follower", obs_radius=3, obs_channels=2)
+    """A core at the lifelong size on Follower's observation (its planner's path, radius 3): the
+    follower-lifelong preset's network."""
+    return replace(preset("follower-lifelong").model, core=core)
 
 
 def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 0) -> TrainConfig:

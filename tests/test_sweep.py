@@ -78,6 +78,12 @@ def test_follower_regime_trains_followerlite_and_the_cores_on_followers_observat
     assert (srmt_cfg.model.core, srmt_cfg.model.observation, srmt_cfg.model.obs_radius) == ("srmt", "follower", 3)
     assert srmt_cfg.model.hidden == MODEL_SIZES["lifelong"].hidden
     assert RunSpec("follower", "follower", "srmt", 1).algorithm == "SRMT-follower"
+    # the follower-lifelong preset is what the regime trains for a core (srmt train --preset follower-lifelong)
+    gru = regime_config(RunSpec("follower", "follower", "gru", 1))
+    assert replace(gru, eval_every=0, stop_when_solved=0) == replace(
+        preset("follower-lifelong"), eval_every=0, stop_when_solved=0
+    )
+    assert preset("follower-lifelong").model != replace(MODEL_SIZES["follower-lite"], core="gru")
     with pytest.raises(ValueError, match="rewards"):
         regime_config(RunSpec("follower", "sparse", "empty", 1))
 
