@@ -3,7 +3,8 @@
 # 2.5 times the budget"): each seed's kept policy (docs/results/follower-train/best/) trains 16,384,000
 # agent-steps more with the follower regime's settings and one change, the KL rule's learning-rate cap at
 # 1e-3 instead of 1e-2; the policy of its best training-map evaluation is then tested on the 768
-# validation-mazes episodes (records in docs/results/follower-train/budget/). Run from the repository root:
+# validation-mazes episodes (records in docs/results/follower-train/budget/, the policy in its best/). Run from
+# the repository root:
 #   bash benchmarks/follower_stage2.sh CORE SEED...
 # Re-run to continue: a run with checkpoints resumes, a seed with records is skipped.
 set -euo pipefail
@@ -11,7 +12,7 @@ SRMT=${SRMT:-.venv/bin/srmt}
 OUT=docs/results/follower-train/budget
 CORE=$1
 shift
-mkdir -p "$OUT"
+mkdir -p "$OUT/best"
 for SEED in "$@"; do
     RUN=runs/stage2-$CORE-s$SEED
     RECORDS=$OUT/$CORE-s$SEED-lrmax1e-3.json.gz
@@ -20,7 +21,8 @@ for SEED in "$@"; do
           --seed "$SEED" --threads 1 --stop-when-solved 0
           --init-from "docs/results/follower-train/best/follower-follower-$CORE-s$SEED.pt" --out "$RUN")
     if [[ -f $RUN/config.json ]]; then $SRMT train "${ARGS[@]}" --resume; else $SRMT train "${ARGS[@]}"; fi
-    $SRMT eval --checkpoint "$RUN/best.pt" --suite validation-mazes --algorithm "${CORE^^}-follower-lrmax1e-3" \
+    cp "$RUN/best.pt" "$OUT/best/$CORE-s$SEED-lrmax1e-3.pt"
+    $SRMT eval --checkpoint "$OUT/best/$CORE-s$SEED-lrmax1e-3.pt" --suite validation-mazes --algorithm "${CORE^^}-follower-lrmax1e-3" \
         --threads 1 --out "$RECORDS"
     rm -f "${RECORDS%.json.gz}.csv"  # the records are the data
 done
