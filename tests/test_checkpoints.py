@@ -76,3 +76,4 @@ def test_checkpoints_are_shipped():
     assert "srmt-sparse-paper" in stems
     assert {f"{core}-lifelong-mazes" for core in ("srmt", "rmt", "gru", "empty")} <= stems
     assert "follower-lite-published" in stems
+    assert "gru-follower-stage2-lifelong-mazes" in stems  # the best decentralised lifelong policy (README)
