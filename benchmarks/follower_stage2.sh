@@ -20,7 +20,11 @@ for SEED in "$@"; do
     ARGS=(--preset follower-lifelong --core "$CORE" --eval-every 125 --total-steps 16384000 --lr-max 1e-3
           --seed "$SEED" --threads 1 --stop-when-solved 0
           --init-from "docs/results/follower-train/best/follower-follower-$CORE-s$SEED.pt" --out "$RUN")
-    if [[ -f $RUN/config.json ]]; then $SRMT train "${ARGS[@]}" --resume; else $SRMT train "${ARGS[@]}"; fi
+    if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
+        $SRMT train --resume --out "$RUN" --threads 1
+    else  # nothing to resume: a folder left before the first checkpoint starts over
+        $SRMT train "${ARGS[@]}" --force
+    fi
     cp "$RUN/best.pt" "$OUT/best/$CORE-s$SEED-lrmax1e-3.pt"
     $SRMT eval --checkpoint "$OUT/best/$CORE-s$SEED-lrmax1e-3.pt" --suite validation-mazes --algorithm "${CORE^^}-follower-lrmax1e-3" \
         --threads 1 --out "$RECORDS"

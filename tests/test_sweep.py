@@ -203,29 +203,22 @@ def test_ship_best_takes_the_best_training_map_score_and_the_lowest_seed_on_ties
     shipped = ship_best(specs, tmp_path / "out", tmp_path / "work", tmp_path / "ckpt")
     assert [p.name for p in shipped] == ["gru-sparse.pt"]  # rmt has an unfinished seed: nothing shipped
     assert load_checkpoint(shipped[0])["seed"] == 2
-    # crowd runs finished on another machine: only their copies in out/best are here
-    crowd = grid(["gru"], ["sparse"], [1, 2], ["crowd"])
-    for spec, score in zip(crowd, ([0.5, 0.5], [0.75, 0.5])):
-        save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
-                        name=f"{spec.name}.pt")  # fmt: skip
-        (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
-    shipped = ship_best(crowd, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+
+    def finished_elsewhere(runs, scores):  # runs of another machine: only their out/best copies are here
+        for spec, score in zip(runs, scores):
+            save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
+                            name=f"{spec.name}.pt")  # fmt: skip
+            (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
+        return ship_best(runs, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+
+    shipped = finished_elsewhere(grid(["gru"], ["sparse"], [1, 2], ["crowd"]), ([0.5, 0.5], [0.75, 0.5]))
     assert [p.name for p in shipped] == ["gru-crowd-sparse.pt"] and load_checkpoint(shipped[0])["seed"] == 2
     # imitation then PPO: the fine-tuned policies are shipped, not the imitation stage's
     both = grid(["gru"], ["follower"], [1, 2], ["imitation-follower", "imitation-follower-ppo"])
-    for spec, score in zip(both, ([0.9], [0.5], [0.4], [0.6])):  # seed 1 both stages, then seed 2
-        save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
-                        name=f"{spec.name}.pt")  # fmt: skip
-        (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
-    shipped = ship_best(both, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+    shipped = finished_elsewhere(both, ([0.9], [0.5], [0.4], [0.6]))  # seed 1 both stages, then seed 2
     assert [p.name for p in shipped] == ["gru-imitation-lifelong-mazes.pt"] and load_checkpoint(shipped[0])["seed"] == 2
     # PPO on Follower's observation: its own name beside the lifelong regime's
-    follower = grid(["gru"], ["follower"], [1, 2], ["follower"])
-    for spec, score in zip(follower, ([1.1], [1.2])):
-        save_checkpoint(tmp_path / "out" / "best", 0, {"best_score": score, "seed": spec.seed}, keep=0,
-                        name=f"{spec.name}.pt")  # fmt: skip
-        (tmp_path / "out" / "summary" / f"{spec.name}.json").write_text("{}")
-    shipped = ship_best(follower, tmp_path / "out", tmp_path / "no-work-here", tmp_path / "ckpt")
+    shipped = finished_elsewhere(grid(["gru"], ["follower"], [1, 2], ["follower"]), ([1.1], [1.2]))
     assert [p.name for p in shipped] == ["gru-follower-lifelong-mazes.pt"] and load_checkpoint(shipped[0])["seed"] == 2
 
 
