@@ -76,4 +76,6 @@ def test_checkpoints_are_shipped():
     assert "srmt-sparse-paper" in stems
     assert {f"{core}-lifelong-mazes" for core in ("srmt", "rmt", "gru", "empty")} <= stems
     assert "follower-lite-published" in stems
+    # the follower sweep's best seed per core on Follower's observation (Empty's is FollowerLite-ours)
+    assert {f"{core}-follower-lifelong-mazes" for core in ("srmt", "rmt", "gru", "empty")} <= stems
     assert "gru-follower-stage2-lifelong-mazes" in stems  # the best decentralised lifelong policy (README)
