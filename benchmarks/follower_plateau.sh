@@ -27,8 +27,10 @@ declare -A FLAGS=(
   [obs-plain]="--observation follower-plain"
   [radius5]="--observation follower-r5 --hidden 968"
   [episode128]="--episode-steps 128"
+  # half the agents per map (the test's middle N), twice the environments: still 16,384 agent-steps a step
+  [agents32]="--agents 32 --num-envs 64"
 )
-ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128})
+ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
   [[ -f $OUT/plateau-train-$name.json.gz ]] && { echo "$name: recorded"; continue; }
