@@ -7,7 +7,7 @@
 # the repository root:
 #   bash benchmarks/follower_stage2.sh CORE SEED...
 # STAGE=3 LR_MAX=3e-4 trains a third stage the same way from the second stage's kept policy, with that cap
-# (records and policy named CORE-sSEED-stage3-lrmaxLR_MAX, the run in runs/stage3-CORE-sSEED-lrmaxLR_MAX).
+# (records and policy named CORE-sSEED-stage3-lrmaxLR_MAX). Runs go to runs/follower-budget/NAME.
 # Re-run to continue: a run with checkpoints resumes, a seed with records is skipped.
 set -euo pipefail
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -19,19 +19,19 @@ shift
 mkdir -p "$OUT/best"
 for SEED in "$@"; do
     if [[ $STAGE == 2 ]]; then
-        NAME=$CORE-s$SEED-lrmax$LR_MAX
+        LABEL=lrmax$LR_MAX
         FROM=docs/results/follower-train/best/follower-follower-$CORE-s$SEED.pt
-        RUN=runs/stage2-$CORE-s$SEED
     elif [[ $STAGE == 3 ]]; then
-        NAME=$CORE-s$SEED-stage3-lrmax$LR_MAX
+        LABEL=stage3-lrmax$LR_MAX
         FROM=$OUT/best/$CORE-s$SEED-lrmax1e-3.pt
-        RUN=runs/stage3-$CORE-s$SEED-lrmax$LR_MAX
     else
         echo "STAGE must be 2 or 3, not $STAGE" >&2; exit 2
     fi
-    [[ -f $FROM ]] || { echo "$CORE seed $SEED: no policy to start from ($FROM)" >&2; exit 2; }
+    NAME=$CORE-s$SEED-$LABEL
+    RUN=runs/follower-budget/$NAME  # the label in the folder: another cap never resumes this one's run
     RECORDS=$OUT/$NAME.json.gz
     [[ -f $RECORDS ]] && { echo "$NAME: done"; continue; }
+    [[ -f $FROM ]] || { echo "$NAME: no policy to start from ($FROM)" >&2; exit 2; }
     ARGS=(--preset follower-lifelong --core "$CORE" --eval-every 125 --total-steps 16384000 --lr-max "$LR_MAX"
           --seed "$SEED" --threads 1 --stop-when-solved 0 --init-from "$FROM" --out "$RUN")
     if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
@@ -40,7 +40,7 @@ for SEED in "$@"; do
         $SRMT train "${ARGS[@]}" --force
     fi
     cp "$RUN/best.pt" "$OUT/best/$NAME.pt"
-    $SRMT eval --checkpoint "$OUT/best/$NAME.pt" --suite validation-mazes --algorithm "${CORE^^}-follower-${NAME#$CORE-s$SEED-}" \
+    $SRMT eval --checkpoint "$OUT/best/$NAME.pt" --suite validation-mazes --algorithm "${CORE^^}-follower-$LABEL" \
         --threads 1 --out "$RECORDS"
     rm -f "${RECORDS%.json.gz}.csv"  # the records are the data
 done
