@@ -7,10 +7,14 @@
 # the repository root:
 #   bash benchmarks/follower_stage2.sh CORE SEED...
 # STAGE=3 LR_MAX=3e-4 trains a third stage the same way from the second stage's kept policy, with that cap
-# (records and policy named CORE-sSEED-stage3-lrmaxLR_MAX). Runs go to runs/follower-budget/NAME.
-# Re-run to continue: a run with checkpoints resumes, a seed with records is skipped.
+# (records and policy named CORE-sSEED-stage3-lrmaxLR_MAX). STAGE=random LR_MAX=3e-4 trains from the third
+# stage's policy on the benchmark's random training maps (lifelong-random) for 8,192,000 agent-steps, and
+# tests the kept policy on validation-random, validation-mazes and the warehouse at 192 agents (instances
+# 0-31), records NAME-random, NAME and NAME-warehouse192 (and the start policy's on the random and warehouse sets). Runs go to runs/follower-budget/NAME.
+# Re-run to continue: a run with checkpoints resumes, a finished test is skipped.
 set -euo pipefail
 SRMT=${SRMT:-.venv/bin/srmt}
+source "$(dirname "$0")/eval_once.sh"
 OUT=docs/results/follower-train/budget
 STAGE=${STAGE:-2}
 LR_MAX=${LR_MAX:-1e-3}
@@ -18,29 +22,47 @@ CORE=$1
 shift
 mkdir -p "$OUT/best"
 for SEED in "$@"; do
+    TRAIN=(--total-steps 16384000)
     if [[ $STAGE == 2 ]]; then
         LABEL=lrmax$LR_MAX
         FROM=docs/results/follower-train/best/follower-follower-$CORE-s$SEED.pt
     elif [[ $STAGE == 3 ]]; then
         LABEL=stage3-lrmax$LR_MAX
         FROM=$OUT/best/$CORE-s$SEED-lrmax1e-3.pt
+    elif [[ $STAGE == random ]]; then
+        LABEL=random-lrmax$LR_MAX
+        FROM=$OUT/best/$CORE-s$SEED-stage3-lrmax3e-4.pt
+        TRAIN=(--total-steps 8192000 --task lifelong-random)
     else
-        echo "STAGE must be 2 or 3, not $STAGE" >&2; exit 2
+        echo "STAGE must be 2, 3 or random, not $STAGE" >&2; exit 2
     fi
     NAME=$CORE-s$SEED-$LABEL
     RUN=runs/follower-budget/$NAME  # the label in the folder: another cap never resumes this one's run
-    RECORDS=$OUT/$NAME.json.gz
-    [[ -f $RECORDS ]] && { echo "$NAME: done"; continue; }
-    [[ -f $FROM ]] || { echo "$NAME: no policy to start from ($FROM)" >&2; exit 2; }
-    ARGS=(--preset follower-lifelong --core "$CORE" --eval-every 125 --total-steps 16384000 --lr-max "$LR_MAX"
-          --seed "$SEED" --threads 1 --stop-when-solved 0 --init-from "$FROM" --out "$RUN")
-    if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
-        $SRMT train --resume --out "$RUN" --threads 1
-    else  # nothing to resume: a folder left before the first checkpoint starts over
-        $SRMT train "${ARGS[@]}" --force
+    POLICY=$OUT/best/$NAME.pt
+    ALGORITHM=${CORE^^}-follower-$LABEL
+    if [[ ! -f $POLICY ]]; then
+        [[ -f $FROM ]] || { echo "$NAME: no policy to start from ($FROM)" >&2; exit 2; }
+        ARGS=(--preset follower-lifelong --core "$CORE" --eval-every 125 "${TRAIN[@]}" --lr-max "$LR_MAX"
+              --seed "$SEED" --threads 1 --stop-when-solved 0 --init-from "$FROM" --out "$RUN")
+        if compgen -G "$RUN/checkpoints/ckpt_*.pt" > /dev/null; then
+            $SRMT train --resume --out "$RUN" --threads 1
+        else  # nothing to resume: a folder left before the first checkpoint starts over
+            $SRMT train "${ARGS[@]}" --force
+        fi
+        cp "$RUN/best.pt" "$POLICY.tmp"  # not `a && b`: set -e lets a failure inside a list pass
+        mv "$POLICY.tmp" "$POLICY"
     fi
-    cp "$RUN/best.pt" "$OUT/best/$NAME.pt"
-    $SRMT eval --checkpoint "$OUT/best/$NAME.pt" --suite validation-mazes --algorithm "${CORE^^}-follower-$LABEL" \
-        --threads 1 --out "$RECORDS"
-    rm -f "${RECORDS%.json.gz}.csv"  # the records are the data
+    if [[ $STAGE == random ]]; then  # the start policy on the same sets, for the paired comparison
+        START=$(basename "$FROM" .pt)
+        eval_once "$OUT/$START-random.json.gz" --checkpoint "$FROM" --suite validation-random \
+            --algorithm "${CORE^^}-follower-stage3-lrmax3e-4"
+        eval_once "$OUT/$NAME-random.json.gz" --checkpoint "$POLICY" --suite validation-random --algorithm "$ALGORITHM"
+    fi
+    eval_once "$OUT/$NAME.json.gz" --checkpoint "$POLICY" --suite validation-mazes --algorithm "$ALGORITHM"
+    if [[ $STAGE == random ]]; then
+        eval_once "$OUT/$NAME-warehouse192.json.gz" --checkpoint "$POLICY" --suite wfi_warehouse --agents 192 \
+            --maps 0-31 --algorithm "$ALGORITHM"
+        eval_once "$OUT/$START-warehouse192.json.gz" --checkpoint "$FROM" --suite wfi_warehouse --agents 192 \
+            --maps 0-31 --algorithm "${CORE^^}-follower-stage3-lrmax3e-4"
+    fi
 done
