@@ -8,10 +8,10 @@
 #   bash benchmarks/follower_stage2.sh CORE SEED...
 # STAGE=3 LR_MAX=3e-4 trains a third stage the same way from the second stage's kept policy, with that cap
 # (records and policy named CORE-sSEED-stage3-lrmaxLR_MAX). STAGE=random LR_MAX=3e-4 trains from the third
-# stage's policy on the benchmark's random training maps (lifelong-random) for 8,192,000 agent-steps, and
-# tests the kept policy on validation-random, validation-mazes and the warehouse at 192 agents (instances
-# 0-31), records NAME-random, NAME and NAME-warehouse192 (and the start policy's on the random and warehouse sets). Runs go to runs/follower-budget/NAME.
-# Re-run to continue: a run with checkpoints resumes, a finished test is skipped.
+# stage's policy on the benchmark's random training maps (lifelong-random) for 8,192,000 agent-steps and tests
+# the kept policy on validation-mazes and on the zero-shot sets (eval_zero_shot: validation-random and the
+# warehouse at 192 agents), the start policy on the zero-shot sets too, for the paired comparison. Runs go to
+# runs/follower-budget/NAME. Re-run to continue: a run with checkpoints resumes, a finished test is skipped.
 set -euo pipefail
 SRMT=${SRMT:-.venv/bin/srmt}
 source "$(dirname "$0")/eval_once.sh"
@@ -31,7 +31,8 @@ for SEED in "$@"; do
         FROM=$OUT/best/$CORE-s$SEED-lrmax1e-3.pt
     elif [[ $STAGE == random ]]; then
         LABEL=random-lrmax$LR_MAX
-        FROM=$OUT/best/$CORE-s$SEED-stage3-lrmax3e-4.pt
+        START_LABEL=stage3-lrmax3e-4
+        FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
         TRAIN=(--total-steps 8192000 --task lifelong-random)
     else
         echo "STAGE must be 2, 3 or random, not $STAGE" >&2; exit 2
@@ -52,17 +53,9 @@ for SEED in "$@"; do
         cp "$RUN/best.pt" "$POLICY.tmp"  # not `a && b`: set -e lets a failure inside a list pass
         mv "$POLICY.tmp" "$POLICY"
     fi
-    if [[ $STAGE == random ]]; then  # the start policy on the same sets, for the paired comparison
-        START=$(basename "$FROM" .pt)
-        eval_once "$OUT/$START-random.json.gz" --checkpoint "$FROM" --suite validation-random \
-            --algorithm "${CORE^^}-follower-stage3-lrmax3e-4"
-        eval_once "$OUT/$NAME-random.json.gz" --checkpoint "$POLICY" --suite validation-random --algorithm "$ALGORITHM"
-    fi
     eval_once "$OUT/$NAME.json.gz" --checkpoint "$POLICY" --suite validation-mazes --algorithm "$ALGORITHM"
     if [[ $STAGE == random ]]; then
-        eval_once "$OUT/$NAME-warehouse192.json.gz" --checkpoint "$POLICY" --suite wfi_warehouse --agents 192 \
-            --maps 0-31 --algorithm "$ALGORITHM"
-        eval_once "$OUT/$START-warehouse192.json.gz" --checkpoint "$FROM" --suite wfi_warehouse --agents 192 \
-            --maps 0-31 --algorithm "${CORE^^}-follower-stage3-lrmax3e-4"
+        eval_zero_shot "$OUT/$NAME" "$POLICY" "$ALGORITHM"
+        eval_zero_shot "$OUT/$CORE-s$SEED-$START_LABEL" "$FROM" "${CORE^^}-follower-$START_LABEL"
     fi
 done

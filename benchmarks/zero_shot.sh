@@ -24,8 +24,5 @@ for policy in "${policies[@]}"; do
   mazes=$OUT/records/$name.json.gz
   [[ -f $mazes ]] || { echo "skip $name: no validation-mazes records ($mazes) to take its name from" >&2; continue; }
   algorithm=$(python3 -c "import gzip, json, sys; print(json.load(gzip.open(sys.argv[1]))[0]['algorithm'])" "$mazes")
-  eval_once "$OUT/zero-shot/$name-random.json.gz" --checkpoint "$policy" --suite validation-random \
-    --algorithm "$algorithm"
-  eval_once "$OUT/zero-shot/$name-warehouse192.json.gz" --checkpoint "$policy" --suite wfi_warehouse \
-    --agents 192 --maps 0-31 --algorithm "$algorithm"
+  eval_zero_shot "$OUT/zero-shot/$name" "$policy" "$algorithm"
 done
