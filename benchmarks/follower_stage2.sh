@@ -10,7 +10,9 @@
 # (records and policy named CORE-sSEED-stage3-lrmaxLR_MAX). STAGE=random LR_MAX=3e-4 trains from the third
 # stage's policy on the benchmark's random training maps (lifelong-random) for 8,192,000 agent-steps and tests
 # the kept policy on validation-mazes and on the zero-shot sets (eval_zero_shot: validation-random and the
-# warehouse at 192 agents), the start policy on the zero-shot sets too, for the paired comparison. Runs go to
+# warehouse at 192 agents), the start policy on the zero-shot sets too, for the paired comparison. STAGE=dense
+# LR_MAX=3e-4 is the random stage's run on the training mazes with 128 agents per environment instead of 64 (16
+# environments, so a gradient step still holds 16,384 agent-steps), tested the same way. Runs go to
 # runs/follower-budget/NAME. Re-run to continue: a run with checkpoints resumes, a finished test is skipped.
 set -euo pipefail
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -34,8 +36,13 @@ for SEED in "$@"; do
         START_LABEL=stage3-lrmax3e-4
         FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
         TRAIN=(--total-steps 8192000 --task lifelong-random)
+    elif [[ $STAGE == dense ]]; then
+        LABEL=dense128-lrmax$LR_MAX
+        START_LABEL=stage3-lrmax3e-4
+        FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
+        TRAIN=(--total-steps 8192000 --agents 128 --num-envs 16)
     else
-        echo "STAGE must be 2, 3 or random, not $STAGE" >&2; exit 2
+        echo "STAGE must be 2, 3, random or dense, not $STAGE" >&2; exit 2
     fi
     NAME=$CORE-s$SEED-$LABEL
     RUN=runs/follower-budget/$NAME  # the label in the folder: another cap never resumes this one's run
@@ -54,7 +61,7 @@ for SEED in "$@"; do
         mv "$POLICY.tmp" "$POLICY"
     fi
     eval_once "$OUT/$NAME.json.gz" --checkpoint "$POLICY" --suite validation-mazes --algorithm "$ALGORITHM"
-    if [[ $STAGE == random ]]; then
+    if [[ $STAGE == random || $STAGE == dense ]]; then
         eval_zero_shot "$OUT/$NAME" "$POLICY" "$ALGORITHM"
         eval_zero_shot "$OUT/$CORE-s$SEED-$START_LABEL" "$FROM" "${CORE^^}-follower-$START_LABEL"
     fi
