@@ -11,8 +11,9 @@
 # stage's policy on the benchmark's random training maps (lifelong-random) for 8,192,000 agent-steps and tests
 # the kept policy on validation-mazes and on the zero-shot sets (eval_zero_shot: validation-random and the
 # warehouse at 192 agents), the start policy on the zero-shot sets too, for the paired comparison. STAGE=dense
-# LR_MAX=3e-4 is the random stage's run on the training mazes with 128 agents per environment instead of 64 (16
-# environments, so a gradient step still holds 16,384 agent-steps), tested the same way. Runs go to
+# LR_MAX=3e-4 is the random stage's run on the training mazes with 80 agents per environment instead of 64 (88
+# or more do not fit every training maze; 26 environments, so a gradient step holds 16,640 agent-steps, near the
+# 16,384 of the others), tested the same way. Runs go to
 # runs/follower-budget/NAME. Re-run to continue: a run with checkpoints resumes, a finished test is skipped.
 set -euo pipefail
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -37,10 +38,10 @@ for SEED in "$@"; do
         FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
         TRAIN=(--total-steps 8192000 --task lifelong-random)
     elif [[ $STAGE == dense ]]; then
-        LABEL=dense128-lrmax$LR_MAX
+        LABEL=dense80-lrmax$LR_MAX
         START_LABEL=stage3-lrmax3e-4
         FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
-        TRAIN=(--total-steps 8192000 --agents 128 --num-envs 16)
+        TRAIN=(--total-steps 8192000 --agents 80 --num-envs 26)
     else
         echo "STAGE must be 2, 3, random or dense, not $STAGE" >&2; exit 2
     fi
