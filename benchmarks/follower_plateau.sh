@@ -5,6 +5,10 @@
 # a run with checkpoints resumes, a run with records is skipped. Run from the repository root.
 # `follower_plateau.sh park NAME...` copies unfinished runs into docs/results/follower/inflight (commit
 # that, ~0.2 MB a run) so that a re-run on another machine continues them.
+# Two runs change the network instead ("A wider network"): gru-wide is the follower-lifelong preset's GRU
+# (the best decentralised network) twice as wide (32 filters, core 128) with the KL rule's cap at 1e-3, and
+# gru-lrmax1e-3 the same network at its own width with that cap, its control. They are not in the default
+# list: name them.
 set -euo pipefail
 OUT=docs/results/follower
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -29,10 +33,15 @@ declare -A FLAGS=(
   [episode128]="--episode-steps 128"
   # half the agents per map (the test's middle N), twice the environments: still 16,384 agent-steps a step
   [agents32]="--agents 32 --num-envs 64"
+  [gru-wide]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --lr-max 1e-3 --eval-every 125"
+  [gru-lrmax1e-3]="--core gru --lr-max 1e-3 --eval-every 125"
 )
+declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong)  # others: follower-lite
+declare -A ALGORITHM=([gru-wide]=GRU-follower-wide-lrmax1e-3 [gru-lrmax1e-3]=GRU-follower-scratch-lrmax1e-3)
 ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
+  [[ -v FLAGS[$name] ]] || { echo "follower_plateau.sh: unknown run $name; valid: ${!FLAGS[*]}" >&2; exit 2; }
   [[ -f $OUT/plateau-train-$name.json.gz ]] && { echo "$name: recorded"; continue; }
   if [[ -d $PARKED/$name ]] && ! compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
     mkdir -p "$(dirname "$run")" && cp -r "$PARKED/$name" "$run"  # a run parked on another machine
@@ -41,9 +50,9 @@ for name in "${ORDER[@]}"; do
     $SRMT train --resume --out "$run" --threads 1
   else
     # shellcheck disable=SC2086
-    $SRMT train --preset follower-lite --seed 1 --threads 1 ${FLAGS[$name]} --out "$run" --force
+    $SRMT train --preset "${PRESET[$name]:-follower-lite}" --seed 1 --threads 1 ${FLAGS[$name]} --out "$run" --force
   fi
-  $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "FollowerLite-ours-$name" --threads 1 \
+  $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "${ALGORITHM[$name]:-FollowerLite-ours-$name}" --threads 1 \
     --out "$OUT/plateau-train-$name.json.gz"
   rm -f "$OUT/plateau-train-$name.csv"  # the records are the data
   rm -rf "${PARKED:?}/$name"
