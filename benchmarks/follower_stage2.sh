@@ -32,16 +32,16 @@ for SEED in "$@"; do
     elif [[ $STAGE == 3 ]]; then
         LABEL=stage3-lrmax$LR_MAX
         FROM=$OUT/best/$CORE-s$SEED-lrmax1e-3.pt
-    elif [[ $STAGE == random ]]; then
-        LABEL=random-lrmax$LR_MAX
+    elif [[ $STAGE == random || $STAGE == dense ]]; then  # from the third stage, 8,192,000 agent-steps
         START_LABEL=stage3-lrmax3e-4
         FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
-        TRAIN=(--total-steps 8192000 --task lifelong-random)
-    elif [[ $STAGE == dense ]]; then
-        LABEL=dense80-lrmax$LR_MAX
-        START_LABEL=stage3-lrmax3e-4
-        FROM=$OUT/best/$CORE-s$SEED-$START_LABEL.pt
-        TRAIN=(--total-steps 8192000 --agents 80 --num-envs 26)
+        if [[ $STAGE == random ]]; then
+            LABEL=random-lrmax$LR_MAX
+            TRAIN=(--total-steps 8192000 --task lifelong-random)
+        else
+            LABEL=dense80-lrmax$LR_MAX
+            TRAIN=(--total-steps 8192000 --agents 80 --num-envs 26)
+        fi
     else
         echo "STAGE must be 2, 3, random or dense, not $STAGE" >&2; exit 2
     fi
