@@ -7,8 +7,9 @@
 # that, ~0.2 MB a run) so that a re-run on another machine continues them.
 # Two runs change the network instead ("A wider network"): gru-wide is the follower-lifelong preset's GRU
 # (the best decentralised network) twice as wide (32 filters, core 128) with the KL rule's cap at 1e-3, and
-# gru-lrmax1e-3 the same network at its own width with that cap, its control. They are not in the default
-# list: name them.
+# gru-lrmax1e-3 the same network at its own width with that cap, its control; gru-follower-ppo the same
+# network with Follower's own PPO settings (a constant lr 2.2e-4, gamma 0.9756, entropy 0.023). They are not
+# in the default list: name them.
 set -euo pipefail
 OUT=docs/results/follower
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -35,9 +36,12 @@ declare -A FLAGS=(
   [agents32]="--agents 32 --num-envs 64"
   [gru-wide]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --lr-max 1e-3 --eval-every 125"
   [gru-lrmax1e-3]="--core gru --lr-max 1e-3 --eval-every 125"
+  # Follower's own PPO settings (learn-to-follow model/follower/config.json) on the same network
+  [gru-follower-ppo]="--core gru --lr-schedule constant --lr 2.2e-4 --gamma 0.9756 --entropy-coef 0.023 --eval-every 125"
 )
-declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong)  # others: follower-lite
-declare -A ALGORITHM=([gru-wide]=GRU-follower-wide-lrmax1e-3 [gru-lrmax1e-3]=GRU-follower-scratch-lrmax1e-3)
+declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong [gru-follower-ppo]=follower-lifelong)  # others: follower-lite
+declare -A ALGORITHM=([gru-wide]=GRU-follower-wide-lrmax1e-3 [gru-lrmax1e-3]=GRU-follower-scratch-lrmax1e-3
+  [gru-follower-ppo]=GRU-follower-scratch-followerppo)
 ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
