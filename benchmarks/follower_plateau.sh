@@ -8,8 +8,9 @@
 # Two runs change the network instead ("A wider network"): gru-wide is the follower-lifelong preset's GRU
 # (the best decentralised network) twice as wide (32 filters, core 128) with the KL rule's cap at 1e-3, and
 # gru-lrmax1e-3 the same network at its own width with that cap, its control; gru-follower-ppo the same
-# network with Follower's own PPO settings (a constant lr 2.2e-4, gamma 0.9756, entropy 0.023). They are not
-# in the default list: name them.
+# network with Follower's own PPO settings (a constant lr 2.2e-4, gamma 0.9756, entropy 0.023);
+# gru-wide-lrmax1e-2 the wide network at FollowerLite's cap, and gru-wide-stage2 its second stage (16.4M
+# agent-steps at the cap 1e-3 from its kept policy). They are not in the default list: name them.
 set -euo pipefail
 OUT=docs/results/follower
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -38,10 +39,18 @@ declare -A FLAGS=(
   [gru-lrmax1e-3]="--core gru --lr-max 1e-3 --eval-every 125"
   # Follower's own PPO settings (learn-to-follow model/follower/config.json) on the same network
   [gru-follower-ppo]="--core gru --lr-schedule constant --lr 2.2e-4 --gamma 0.9756 --entropy-coef 0.023 --eval-every 125"
+  # the wide network at FollowerLite's cap (1e-2), then its second stage at 1e-3 from that run's kept policy
+  [gru-wide-lrmax1e-2]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --eval-every 125"
+  [gru-wide-stage2]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --eval-every 125 --lr-max 1e-3
+    --total-steps 16384000 --stop-when-solved 0 --init-from runs/plateau/gru-wide-lrmax1e-2/best.pt"
 )
-declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong [gru-follower-ppo]=follower-lifelong)  # others: follower-lite
+# a run that starts from another's kept policy: that run first (its best.pt is git-ignored, so this machine's)
+declare -A NEEDS=([gru-wide-stage2]=runs/plateau/gru-wide-lrmax1e-2/best.pt)
+declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong [gru-follower-ppo]=follower-lifelong
+  [gru-wide-lrmax1e-2]=follower-lifelong [gru-wide-stage2]=follower-lifelong)  # others: follower-lite
 declare -A ALGORITHM=([gru-wide]=GRU-follower-wide-lrmax1e-3 [gru-lrmax1e-3]=GRU-follower-scratch-lrmax1e-3
-  [gru-follower-ppo]=GRU-follower-scratch-followerppo)
+  [gru-follower-ppo]=GRU-follower-scratch-followerppo [gru-wide-lrmax1e-2]=GRU-follower-wide
+  [gru-wide-stage2]=GRU-follower-wide-stage2)
 ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
@@ -52,6 +61,8 @@ for name in "${ORDER[@]}"; do
   fi
   if compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
     $SRMT train --resume --out "$run" --threads 1
+  elif [[ -v NEEDS[$name] && ! -f ${NEEDS[$name]} ]]; then
+    echo "follower_plateau.sh: $name starts from ${NEEDS[$name]}, which this machine lacks: run that first" >&2; exit 2
   else
     # shellcheck disable=SC2086
     $SRMT train --preset "${PRESET[$name]:-follower-lite}" --seed 1 --threads 1 ${FLAGS[$name]} --out "$run" --force
