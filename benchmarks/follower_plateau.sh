@@ -4,7 +4,8 @@
 # policy of its best training-map evaluation on the 768 validation-mazes episodes. Re-run to continue:
 # a run with checkpoints resumes, a run with records is skipped. Run from the repository root.
 # `follower_plateau.sh park NAME...` copies unfinished runs into docs/results/follower/inflight (commit
-# that, ~0.2 MB a run) so that a re-run on another machine continues them.
+# that, ~0.2 MB a run, 5 MB for the wide network) so that a re-run on another machine continues them. A finished
+# run that another starts from keeps its policy (weights only) in docs/results/follower/best/ (commit that).
 # Two runs change the network instead ("A wider network"): gru-wide is the follower-lifelong preset's GRU
 # (the best decentralised network) twice as wide (32 filters, core 128) with the KL rule's cap at 1e-3, and
 # gru-lrmax1e-3 the same network at its own width with that cap, its control; gru-follower-ppo the same
@@ -14,16 +15,28 @@
 set -euo pipefail
 OUT=docs/results/follower
 SRMT=${SRMT:-.venv/bin/srmt}
+PYTHON=${PYTHON:-.venv/bin/python}
 PARKED=$OUT/inflight
+KEPT=$OUT/best
+# `weights_only SRC DST`: the acting part of checkpoint SRC (no optimiser state: a third of its size), atomically
+weights_only() {
+  "$PYTHON" -c 'import sys, pathlib; from srmt.checkpoint import load_checkpoint, save_policy
+save_policy(load_checkpoint(sys.argv[1]), pathlib.Path(sys.argv[2]))' "$1" "$2"
+}
 if [[ ${1:-} == park ]]; then
   for name in "${@:2}"; do
     run=runs/plateau/$name
     newest=$(ls "$run"/checkpoints/ckpt_*.pt 2>/dev/null | sort | tail -1)
     [[ -n $newest ]] || { echo "park: $run has no checkpoint" >&2; exit 2; }
-    rm -rf "$PARKED/$name.tmp" && mkdir -p "$PARKED/$name.tmp/checkpoints"
-    cp "$run/config.json" "$run/log.jsonl" "$PARKED/$name.tmp/" && cp "$newest" "$PARKED/$name.tmp/checkpoints/"
-    [[ -f $run/best.pt ]] && cp "$run/best.pt" "$PARKED/$name.tmp/"
-    rm -rf "${PARKED:?}/$name" && mv "$PARKED/$name.tmp" "$PARKED/$name" && echo "parked $newest in $PARKED/$name"
+    # one command a line: under set -e a failure inside `a && b` would pass unnoticed
+    rm -rf "$PARKED/$name.tmp"
+    mkdir -p "$PARKED/$name.tmp/checkpoints"
+    cp "$run/config.json" "$run/log.jsonl" "$PARKED/$name.tmp/"
+    cp "$newest" "$PARKED/$name.tmp/checkpoints/"
+    if [[ -f $run/best.pt ]]; then weights_only "$run/best.pt" "$PARKED/$name.tmp/best.pt"; fi  # the final test's
+    rm -rf "${PARKED:?}/$name"
+    mv "$PARKED/$name.tmp" "$PARKED/$name"
+    echo "parked $newest in $PARKED/$name"
   done
   exit 0
 fi
@@ -42,10 +55,10 @@ declare -A FLAGS=(
   # the wide network at FollowerLite's cap (1e-2), then its second stage at 1e-3 from that run's kept policy
   [gru-wide-lrmax1e-2]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --eval-every 125"
   [gru-wide-stage2]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --eval-every 125 --lr-max 1e-3
-    --total-steps 16384000 --stop-when-solved 0 --init-from runs/plateau/gru-wide-lrmax1e-2/best.pt"
+    --total-steps 16384000 --stop-when-solved 0 --init-from docs/results/follower/best/gru-wide-lrmax1e-2.pt"
 )
-# a run that starts from another's kept policy: that run first (its best.pt is git-ignored, so this machine's)
-declare -A NEEDS=([gru-wide-stage2]=runs/plateau/gru-wide-lrmax1e-2/best.pt)
+# a run that starts from another's kept policy ($KEPT/NAME.pt): that run first
+declare -A NEEDS=([gru-wide-stage2]=gru-wide-lrmax1e-2)
 declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong [gru-follower-ppo]=follower-lifelong
   [gru-wide-lrmax1e-2]=follower-lifelong [gru-wide-stage2]=follower-lifelong)  # others: follower-lite
 declare -A ALGORITHM=([gru-wide]=GRU-follower-wide-lrmax1e-3 [gru-lrmax1e-3]=GRU-follower-scratch-lrmax1e-3
@@ -55,14 +68,21 @@ ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
   [[ -v FLAGS[$name] ]] || { echo "follower_plateau.sh: unknown run $name; valid: ${!FLAGS[*]}" >&2; exit 2; }
-  [[ -f $OUT/plateau-train-$name.json.gz ]] && { echo "$name: recorded"; continue; }
+  needed=false
+  for other in "${!NEEDS[@]}"; do [[ ${NEEDS[$other]} == "$name" ]] && needed=true; done
+  if [[ -f $OUT/plateau-train-$name.json.gz ]]; then
+    if $needed && [[ ! -f $KEPT/$name.pt && -f $run/best.pt ]]; then weights_only "$run/best.pt" "$KEPT/$name.pt"; fi
+    echo "$name: recorded"
+    continue
+  fi
   if [[ -d $PARKED/$name ]] && ! compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
     mkdir -p "$(dirname "$run")" && cp -r "$PARKED/$name" "$run"  # a run parked on another machine
   fi
   if compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
     $SRMT train --resume --out "$run" --threads 1
-  elif [[ -v NEEDS[$name] && ! -f ${NEEDS[$name]} ]]; then
-    echo "follower_plateau.sh: $name starts from ${NEEDS[$name]}, which this machine lacks: run that first" >&2; exit 2
+  elif [[ -v NEEDS[$name] && ! -f $KEPT/${NEEDS[$name]}.pt ]]; then
+    echo "follower_plateau.sh: $name starts from $KEPT/${NEEDS[$name]}.pt, which is missing: run ${NEEDS[$name]} first" >&2
+    exit 2
   else
     # shellcheck disable=SC2086
     $SRMT train --preset "${PRESET[$name]:-follower-lite}" --seed 1 --threads 1 ${FLAGS[$name]} --out "$run" --force
@@ -70,5 +90,6 @@ for name in "${ORDER[@]}"; do
   $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "${ALGORITHM[$name]:-FollowerLite-ours-$name}" --threads 1 \
     --out "$OUT/plateau-train-$name.json.gz"
   rm -f "$OUT/plateau-train-$name.csv"  # the records are the data
+  if $needed; then weights_only "$run/best.pt" "$KEPT/$name.pt"; fi
   rm -rf "${PARKED:?}/$name"
 done
