@@ -24,19 +24,11 @@ weights_only() {
 save_policy(load_checkpoint(sys.argv[1]), pathlib.Path(sys.argv[2]))' "$1" "$2"
 }
 if [[ ${1:-} == park ]]; then
-  for name in "${@:2}"; do
-    run=runs/plateau/$name
-    newest=$(ls "$run"/checkpoints/ckpt_*.pt 2>/dev/null | sort | tail -1)
-    [[ -n $newest ]] || { echo "park: $run has no checkpoint" >&2; exit 2; }
-    # one command a line: under set -e a failure inside `a && b` would pass unnoticed
-    rm -rf "$PARKED/$name.tmp"
-    mkdir -p "$PARKED/$name.tmp/checkpoints"
-    cp "$run/config.json" "$run/log.jsonl" "$PARKED/$name.tmp/"
-    cp "$newest" "$PARKED/$name.tmp/checkpoints/"
-    if [[ -f $run/best.pt ]]; then weights_only "$run/best.pt" "$PARKED/$name.tmp/best.pt"; fi  # the final test's
-    rm -rf "${PARKED:?}/$name"
-    mv "$PARKED/$name.tmp" "$PARKED/$name"
-    echo "parked $newest in $PARKED/$name"
+  for name in "${@:2}"; do  # the sweep's park: newest checkpoint, best.pt weights only, config and log
+    "$PYTHON" -c 'import sys, pathlib; from srmt.sweep import park
+new = park(pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2]))
+print(f"parked {sys.argv[1]} in {sys.argv[2]}" if new else f"park: nothing new in {sys.argv[1]} (no checkpoint, or its newest is parked)")' \
+      "runs/plateau/$name" "$PARKED/$name"
   done
   exit 0
 fi
@@ -68,13 +60,7 @@ ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
   [[ -v FLAGS[$name] ]] || { echo "follower_plateau.sh: unknown run $name; valid: ${!FLAGS[*]}" >&2; exit 2; }
-  needed=false
-  for other in "${!NEEDS[@]}"; do [[ ${NEEDS[$other]} == "$name" ]] && needed=true; done
-  if [[ -f $OUT/plateau-train-$name.json.gz ]]; then
-    if $needed && [[ ! -f $KEPT/$name.pt && -f $run/best.pt ]]; then weights_only "$run/best.pt" "$KEPT/$name.pt"; fi
-    echo "$name: recorded"
-    continue
-  fi
+  [[ -f $OUT/plateau-train-$name.json.gz ]] && { echo "$name: recorded"; continue; }
   if [[ -d $PARKED/$name ]] && ! compgen -G "$run/checkpoints/ckpt_*.pt" > /dev/null; then
     mkdir -p "$(dirname "$run")" && cp -r "$PARKED/$name" "$run"  # a run parked on another machine
   fi
@@ -90,6 +76,6 @@ for name in "${ORDER[@]}"; do
   $SRMT eval --checkpoint "$run/best.pt" --suite lifelong-mazes --algorithm "${ALGORITHM[$name]:-FollowerLite-ours-$name}" --threads 1 \
     --out "$OUT/plateau-train-$name.json.gz"
   rm -f "$OUT/plateau-train-$name.csv"  # the records are the data
-  if $needed; then weights_only "$run/best.pt" "$KEPT/$name.pt"; fi
+  if [[ " ${NEEDS[*]} " == *" $name "* ]]; then weights_only "$run/best.pt" "$KEPT/$name.pt"; fi  # another's start
   rm -rf "${PARKED:?}/$name"
 done
