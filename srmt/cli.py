@@ -634,7 +634,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--suite", help="bottleneck-test (the default) | bottleneck-train | bottleneck-quick | "
                     "bottleneck-shapes (unseen geometries, docs/shapes.png) | "
                     "crowd-test | crowd-train | lifelong-mazes | lifelong-random | lifelong-warehouse (or the "
-                    "benchmark's names validation-mazes, validation-random, wfi_warehouse)")  # fmt: skip
+                    "benchmark's names validation-mazes, validation-random, wfi_warehouse) | lifelong-mazes-train | "
+                    "lifelong-random-train (the first 128 training maps, maps 128-255, to tune on)")  # fmt: skip
     ev.add_argument("--lengths", help="custom corridor lengths instead of a suite, e.g. 5,100,1000 (test seeds 0-9, "
                     "limit 2L+100)")  # fmt: skip
     ev.add_argument("--agents", help="only the episodes with these numbers of agents, e.g. 64 or 8,16")

@@ -24,7 +24,7 @@ typedef struct {
     int64_t R;        /* radius of the window the agent sees other agents in (the engine's) */
     int64_t L;        /* path prefix capacity: (2R + 1)^2 */
     int static_cost;  /* step cost: the entered cell's static penalty (else 1) ... */
-    int dynamic_cost; /* ... plus the agent's count of other agents seen on it */
+    float dynamic_cost; /* ... plus this weight (0: none) times the agent's count of others seen on it */
 } Planner;
 
 typedef struct {
@@ -106,7 +106,7 @@ static inline void neighbours(int64_t W, int64_t out[4]) {
 
 static inline float step_cost(const Planner *c, const float *penalty, const float *seen, int64_t n) {
     float cost = c->static_cost ? penalty[n] : 1.0f;
-    if (c->dynamic_cost) cost += seen[n];
+    if (c->dynamic_cost != 0.0f) cost += c->dynamic_cost * seen[n]; /* 1 x seen: exact, as published */
     return cost;
 }
 

@@ -42,7 +42,7 @@ INF_COST = np.float32(1e9)
 
 class _Planner(ctypes.Structure):  # planner.c's Planner
     _fields_ = [("N", ctypes.c_int64), ("W", ctypes.c_int64), ("cells", ctypes.c_int64), ("R", ctypes.c_int64),
-                ("L", ctypes.c_int64), ("static_cost", ctypes.c_int), ("dynamic_cost", ctypes.c_int)]  # fmt: skip
+                ("L", ctypes.c_int64), ("static_cost", ctypes.c_int), ("dynamic_cost", ctypes.c_float)]  # fmt: skip
 
 
 @functools.cache
@@ -72,7 +72,7 @@ class FollowerPlanner:
 
     def _ctx(self) -> _Planner:
         env = self.env
-        return _Planner(env.N, env.W, env.cells, env.r, self.L, int(self.static_cost), int(self.dynamic_cost))
+        return _Planner(env.N, env.W, env.cells, env.r, self.L, int(self.static_cost), float(self.dynamic_cost))
 
     def reset(self, ids: torch.Tensor) -> None:
         """Fresh planners for environments ``ids`` (at an episode's start, after the engine's reset)."""
@@ -140,7 +140,7 @@ class FollowerPlanner:
                         seen[q] += np.float32(1.0)
             cost = self.penalty[b].numpy() if self.static_cost else np.ones_like(seen)
             if self.dynamic_cost:
-                cost = cost + seen
+                cost = cost + np.float32(self.dynamic_cost) * seen
             full = reference_astar(obst, cost, h, p, g, W)
             self.waypoint[b, n] = full[1] if len(full) > 1 else g
             window = window_prefix(full, p, r, W)
