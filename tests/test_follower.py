@@ -48,12 +48,15 @@ def test_planner_paths_are_the_published_planners():
         assert env.planner.waypoint.reshape(-1).tolist() == rec["published"]["waypoint"][t], f"step {t}"
 
 
-def test_c_planner_equals_the_python_reference():
-    """Each update of a random run, redone by the Python reference from the state before it."""
+@pytest.mark.parametrize("weight", [1.0, 2.5])
+def test_c_planner_equals_the_python_reference(weight):
+    """Each update of a random run, redone by the Python reference from the state before it; at the
+    published congestion weight 1 and at another."""
     if P._library() is None:
         pytest.skip("no C compiler: the planner runs its Python reference")
     env = next(_random_run(2, 12, 0, seed=4))
     pl = env.planner
+    pl.dynamic_cost = weight
     keys = ("seen", "h", "h_goal", "path", "path_len", "waypoint")
     gen = torch.Generator().manual_seed(9)
     for _ in range(12):

@@ -349,6 +349,12 @@ def test_every_task_object_builds_its_cases_records_and_settings():
             assert layout.max_episode_steps == case.max_steps and "map_name" in grid, (ms.name, case)
             assert task.lifelong == (task.settings["on_target"] == "restart") == ms.name.startswith("lifelong-")
     assert get_task("lifelong-mazes").episode_steps() == 128 and get_task("lifelong-random").episode_steps() == 256
+    # the tuning sets play training maps, never a validation map, as the validation sets are played
+    for kind in ("mazes", "random"):
+        train, validation = MAP_SETS[f"lifelong-{kind}-train"].cases(), MAP_SETS[f"lifelong-{kind}"].cases()
+        names = {get_task(c.task).record_grid(c)["map_name"] for c in train}
+        assert len(names) == 128 and all(n.startswith(f"training-{kind}-seed-") for n in names)
+        assert {(c.agents, c.max_steps) for c in train} == {(c.agents, c.max_steps) for c in validation}
     assert get_task("crowd").episode_salt(Case(5, 0, 110, 4, "crowd")) != get_task("bottleneck").episode_salt(
         Case(5, 0, 110)
     )

@@ -215,13 +215,14 @@ def authors_observation(env) -> torch.Tensor:
     return obs.view(env.B, env.N, 3, S, S)
 
 
-# Observations that show Follower's planner paths: name -> the planner's settings (``FollowerPlanner``),
-# and the window radius each shows (None: the engine's).
+# Observations that show Follower's planner paths: name -> the planner's settings (``FollowerPlanner``;
+# ``dynamic_cost`` the weight of the agents seen, the published planner's 1), and the window radius each
+# shows (None: the engine's).
 PLANNED = {
-    "follower": dict(static_cost=True, dynamic_cost=True),
-    "follower-r5": dict(static_cost=True, dynamic_cost=True),
-    "follower-plain": dict(static_cost=False, dynamic_cost=False),
-    "authors": dict(static_cost=False, dynamic_cost=False),
+    "follower": dict(static_cost=True, dynamic_cost=1.0),
+    "follower-r5": dict(static_cost=True, dynamic_cost=1.0),
+    "follower-plain": dict(static_cost=False, dynamic_cost=0.0),
+    "authors": dict(static_cost=False, dynamic_cost=0.0),
 }
 FOLLOWER_RADIUS = {"follower": 3, "follower-r5": None, "follower-plain": 3}  # Follower's, for lifelong goals
 PLANNED_RADIUS = {**FOLLOWER_RADIUS, "authors": None}

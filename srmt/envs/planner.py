@@ -8,7 +8,8 @@ Each step, for every agent not standing on its goal:
    the goal in which entering a cell costs its static penalty;
 2. every cell of the agent's window (radius ``env.r``, POGEMA's agent board, its own cell left out) that
    holds an agent adds 1 to the agent's count of that cell;
-3. A* from the agent's cell to its goal, entering cell ``n`` costing ``penalty[n] + seen[n]``, gives the path.
+3. A* from the agent's cell to its goal, entering cell ``n`` costing ``penalty[n] + seen[n]``, gives the path
+   (``dynamic_cost`` weighs ``seen``: 1 as published, 0 for none).
 
 The static penalty of a free cell is ``max_mean / mean``, ``mean`` its mean BFS distance to all other
 reachable cells and ``max_mean`` the largest over the map, so the cells in the middle of everything, where
@@ -55,7 +56,7 @@ class FollowerPlanner:
     (``path_len`` (B, N) of them valid, 0 where its goal is unreachable), ``waypoint`` (B, N) the path's
     second cell (the goal where there is no path). ``L = (2 env.r + 1)^2``, the most a window holds."""
 
-    def __init__(self, env, static_cost: bool = True, dynamic_cost: bool = True, cache_size: int = 4096):
+    def __init__(self, env, static_cost: bool = True, dynamic_cost: float = 1.0, cache_size: int = 4096):
         self.env = env
         self.static_cost, self.dynamic_cost = static_cost, dynamic_cost
         B, N, cells = env.B, env.N, env.cells

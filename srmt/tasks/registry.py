@@ -167,10 +167,12 @@ MAP_SETS = {
     "lifelong-random": MapSet("lifelong-random", (0,), tuple(range(128)), None, LIFELONG_AGENTS, "lifelong-random"),
     # the first 128 training maps of each kind, played as the validation maps are: a held-in set to tune a
     # setting on without looking at the validation maps (their ``--maps`` numbers are 128-255)
-    "lifelong-mazes-train": MapSet("lifelong-mazes-train", (0,), tuple(range(128, 256)), None, LIFELONG_AGENTS,
-                                   "lifelong-mazes"),  # fmt: skip
-    "lifelong-random-train": MapSet("lifelong-random-train", (0,), tuple(range(128, 256)), None, LIFELONG_AGENTS,
-                                    "lifelong-random"),  # fmt: skip
+    "lifelong-mazes-train": MapSet(
+        "lifelong-mazes-train", (0,), tuple(range(128, 256)), None, LIFELONG_AGENTS, "lifelong-mazes"
+    ),  # fmt: skip
+    "lifelong-random-train": MapSet(
+        "lifelong-random-train", (0,), tuple(range(128, 256)), None, LIFELONG_AGENTS, "lifelong-random"
+    ),  # fmt: skip
     "lifelong-warehouse": MapSet(
         "lifelong-warehouse", (0,), tuple(range(128)), None, WAREHOUSE_AGENTS, "lifelong-warehouse"
     ),  # fmt: skip
