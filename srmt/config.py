@@ -45,6 +45,9 @@ class TrainConfig:
     map, 16 per map"""
     episode_steps: int = 512
     """episode limit of the training maps"""
+    collisions: str = ""
+    """lifelong tasks: the training environments' collision system (soft | priority | block_both; empty: the
+    task's, soft); evaluations keep the task's. Follower trained with priority and was tested with soft"""
     seed: int = 1
     device: str = "auto"
     """cpu | cuda | auto"""
@@ -137,12 +140,15 @@ class TrainConfig:
             raise ValueError(
                 f"instances_per_map: {self.instances_per_map} needs instances fixed, got {self.instances!r}"
             )
+        if self.collisions and not self.task.startswith("lifelong-"):
+            raise ValueError(f"collisions: only the lifelong tasks train with another system, not {self.task}")
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {
             "algo": ALGOS,
             "task": TRAIN_TASKS,
             "instances": ("fresh", "fixed"),
+            "collisions": ("", "soft", "priority", "block_both"),
             "lr_schedule": ("kl_adaptive", "kl_adaptive_minibatch", "constant", "linear"),
             "reward": (*REWARD_NAMES, "follower"),
         }

@@ -54,6 +54,22 @@ def test_lifelong_training_runs_on_the_training_maps(tmp_path):
     assert rows[-1]["charts/episodes"] >= 0 and rows[-1]["agent_steps"] == 2 * 8 * 8 * 4
 
 
+def test_lifelong_training_takes_another_collision_system_and_evaluation_keeps_soft():
+    from dataclasses import replace
+
+    from srmt.config import preset
+    from srmt.tasks import eval_env, make_train_env, train_map_cases
+
+    cfg = replace(preset("follower-lifelong"), num_envs=2, agents=8, episode_steps=16)
+    assert make_train_env(cfg).collision_system == "soft"
+    assert make_train_env(replace(cfg, collisions="priority")).collision_system == "priority"
+    assert eval_env(train_map_cases(cfg.task, 1, 16)[:2], observation="follower").collision_system == "soft"
+    unknown, elsewhere = dict(collisions="hard"), dict(collisions="priority", task="bottleneck")
+    for bad, message in ((unknown, "collisions: unknown value 'hard'"), (elsewhere, "collisions: only the lifelong")):
+        with pytest.raises(ValueError, match=message):
+            replace(cfg, **bad).validate()
+
+
 def test_the_warehouse_is_the_published_map():
     from srmt.tasks.benchmark_maps import WFI_WAREHOUSE
 

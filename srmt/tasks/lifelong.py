@@ -85,11 +85,13 @@ def lifelong_train_env(
     episode_steps: int = TRAIN_EPISODE_STEPS,
     device: str | torch.device = "cpu",
     env_offset: int = 0,
+    collisions: str = "",
 ) -> GridEnv:
     """Lifelong training on the benchmark's training maps (``training-mazes`` or ``training-random``):
     every episode a random training map with fresh POGEMA starts and goal sequences for ``agents``
     agents, on a 21 x 21 canvas (the largest map). ``observation``: srmt (shortest paths) or one of Follower's
-    (``follower``: its planner's paths, radius 3; see ``envs/observe.py``)."""
+    (``follower``: its planner's paths, radius 3; see ``envs/observe.py``). ``collisions``: a collision system
+    other than the benchmark's soft one (Follower trained with priority)."""
     from .benchmark_maps import SETS
 
     seeds = list(SETS["training-" + task.removeprefix("lifelong-")][1])
@@ -98,9 +100,10 @@ def lifelong_train_env(
         return lifelong_layout(task.removeprefix("lifelong-"), int(rng.choice(seeds)), agents, episode_steps)
 
     rngs = [np.random.default_rng([seed, env_offset + b]) for b in range(num_envs)]
+    settings = {**LIFELONG_SETTINGS, **({"collision_system": collisions} if collisions else {})}
     return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation=observation,
                    device=device, env_offset=env_offset, canvas_shape=(21, 21), num_agents=agents,
-                   **LIFELONG_SETTINGS)  # fmt: skip
+                   **settings)  # fmt: skip
 
 
 class LifelongTask(Task):
@@ -134,7 +137,7 @@ class LifelongTask(Task):
     def train_env(self, cfg, num_envs: int, env_offset: int, device: str | torch.device) -> GridEnv:
         return lifelong_train_env(num_envs, task=self.name, agents=cfg.agents, reward=cfg.reward, seed=cfg.seed,
                                   observation=cfg.model.observation, episode_steps=cfg.episode_steps, device=device,
-                                  env_offset=env_offset)  # fmt: skip
+                                  env_offset=env_offset, collisions=cfg.collisions)  # fmt: skip
 
     def train_cases(self, seeds: int, episode_steps: int) -> list[Case]:
         # The first training maps (never the validation maps), 64 agents, episodes as long as the
