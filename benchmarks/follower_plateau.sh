@@ -11,7 +11,8 @@
 # gru-lrmax1e-3 the same network at its own width with that cap, its control; gru-follower-ppo the same
 # network with Follower's own PPO settings (a constant lr 2.2e-4, gamma 0.9756, entropy 0.023);
 # gru-wide-lrmax1e-2 the wide network at FollowerLite's cap, and gru-wide-stage2 its second stage (16.4M
-# agent-steps at the cap 1e-3 from its kept policy). They are not in the default list: name them.
+# agent-steps at the cap 1e-3 from its kept policy); gru-priority the narrow GRU trained with priority
+# collisions, as Follower trained (tested with soft, as every run). They are not in the default list: name them.
 set -euo pipefail
 OUT=docs/results/follower
 SRMT=${SRMT:-.venv/bin/srmt}
@@ -46,16 +47,18 @@ declare -A FLAGS=(
   [gru-follower-ppo]="--core gru --lr-schedule constant --lr 2.2e-4 --gamma 0.9756 --entropy-coef 0.023 --eval-every 125"
   # the wide network at FollowerLite's cap (1e-2), then its second stage at 1e-3 from that run's kept policy
   [gru-wide-lrmax1e-2]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --eval-every 125"
+  # Follower's training collisions (learn-to-follow model/follower/config.json), the test's soft ones kept
+  [gru-priority]="--core gru --collisions priority --eval-every 125"
   [gru-wide-stage2]="--core gru --encoder-filters 32 --hidden 128 --gru-hidden 128 --eval-every 125 --lr-max 1e-3
     --total-steps 16384000 --stop-when-solved 0 --init-from docs/results/follower/best/gru-wide-lrmax1e-2.pt"
 )
 # a run that starts from another's kept policy ($KEPT/NAME.pt): that run first
 declare -A NEEDS=([gru-wide-stage2]=gru-wide-lrmax1e-2)
 declare -A PRESET=([gru-wide]=follower-lifelong [gru-lrmax1e-3]=follower-lifelong [gru-follower-ppo]=follower-lifelong
-  [gru-wide-lrmax1e-2]=follower-lifelong [gru-wide-stage2]=follower-lifelong)  # others: follower-lite
+  [gru-wide-lrmax1e-2]=follower-lifelong [gru-wide-stage2]=follower-lifelong [gru-priority]=follower-lifelong)  # others: follower-lite
 declare -A ALGORITHM=([gru-wide]=GRU-follower-wide-lrmax1e-3 [gru-lrmax1e-3]=GRU-follower-scratch-lrmax1e-3
   [gru-follower-ppo]=GRU-follower-scratch-followerppo [gru-wide-lrmax1e-2]=GRU-follower-wide
-  [gru-wide-stage2]=GRU-follower-wide-stage2)
+  [gru-wide-stage2]=GRU-follower-wide-stage2 [gru-priority]=GRU-follower-priority)
 ORDER=(${@:-ppo-small obs-srmt obs-plain radius5 episode128 agents32})
 for name in "${ORDER[@]}"; do
   run=runs/plateau/$name
