@@ -140,21 +140,27 @@ class TrainConfig:
             raise ValueError(
                 f"instances_per_map: {self.instances_per_map} needs instances fixed, got {self.instances!r}"
             )
-        if self.collisions and not self.task.startswith("lifelong-"):
-            raise ValueError(f"collisions: only the lifelong tasks train with another system, not {self.task}")
         if self.stop_when_solved and not self.eval_every:
             raise ValueError("stop_when_solved: needs evaluations (eval_every > 0)")
         choices = {
             "algo": ALGOS,
             "task": TRAIN_TASKS,
             "instances": ("fresh", "fixed"),
-            "collisions": ("", "soft", "priority", "block_both"),
             "lr_schedule": ("kl_adaptive", "kl_adaptive_minibatch", "constant", "linear"),
             "reward": (*REWARD_NAMES, "follower"),
         }
         for name, valid in choices.items():
             if getattr(self, name) not in valid:
                 raise ValueError(f"{name}: unknown value {getattr(self, name)!r}; valid: {', '.join(valid)}")
+        if self.collisions:
+            from .envs.collisions import COLLISION_SYSTEMS
+            from .tasks import get_task
+
+            if self.collisions not in COLLISION_SYSTEMS:
+                valid = ", ".join(COLLISION_SYSTEMS)
+                raise ValueError(f"collisions: unknown value {self.collisions!r}; valid: {valid} (or empty)")
+            if not get_task(self.task).lifelong:
+                raise ValueError(f"collisions: only the lifelong tasks train with another system, not {self.task}")
         if self.algo == "qplex":
             self.qplex.validate()
         if self.algo == "mamba":

@@ -100,7 +100,7 @@ def lifelong_train_env(
         return lifelong_layout(task.removeprefix("lifelong-"), int(rng.choice(seeds)), agents, episode_steps)
 
     rngs = [np.random.default_rng([seed, env_offset + b]) for b in range(num_envs)]
-    settings = {**LIFELONG_SETTINGS, **({"collision_system": collisions} if collisions else {})}
+    settings = dict(LIFELONG_SETTINGS, collision_system=collisions or LIFELONG_SETTINGS["collision_system"])
     return GridEnv([draw(r) for r in rngs], layout_fn=lambda b, rng: draw(rng), reward=reward, observation=observation,
                    device=device, env_offset=env_offset, canvas_shape=(21, 21), num_agents=agents,
                    **settings)  # fmt: skip
