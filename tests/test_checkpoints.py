@@ -16,8 +16,8 @@ SHIPPED = sorted((Path(__file__).parent.parent / "checkpoints").glob("*.pt"))
 # Trained in the paper regime (the reference code's behaviours: causal mask, detached memory, no reset): it
 # learns late and generalises poorly (RESULTS.md), so it is held to what it does on the shortest corridors only.
 PAPER = [p for p in SHIPPED if p.stem.endswith("-paper")]
-# Lifelong MAPF on the POGEMA benchmark's mazes (ours, and Follower's published FollowerLite mapped onto our
-# network): another task, held to beating shortest-path following.
+# Lifelong MAPF on the POGEMA benchmark's mazes or random maps (ours, and Follower's published FollowerLite mapped
+# onto our network): another task, held to beating shortest-path following on the maps it trained for.
 LIFELONG = [p for p in SHIPPED if "-lifelong-" in p.stem or p.stem.startswith("follower-lite")]
 # Trained on crowded bottlenecks (2-8 agents): held to crowds, which 2-agent corridors do not test.
 CROWD = [p for p in SHIPPED if "-crowd-" in p.stem]
@@ -46,11 +46,14 @@ def test_lifelong_checkpoint_moves_more_goods_than_shortest_path_following(path)
     from srmt.tasks.case import Case
 
     policy, cfg = policy_from_checkpoint(load_checkpoint(path))
-    assert (cfg.task, cfg.agents) == ("lifelong-mazes", 64)
-    mazes = [Case(0, seed, 128, 32, "lifelong-mazes") for seed in range(2)]  # validation mazes 0 and 1
-    ours = np.mean([r["avg_throughput"] for r in evaluate(mazes, policy, greedy=False)])
-    following = np.mean([r["avg_throughput"] for r in evaluate(mazes, scripted="path_following")])
-    assert ours > 2 * following, (ours, following)
+    assert cfg.task in ("lifelong-mazes", "lifelong-random") and cfg.agents == 64, (cfg.task, cfg.agents)
+    maps = [Case(0, seed, 128, 32, cfg.task) for seed in range(2)]  # validation maps 0 and 1 of its kind
+    ours = np.mean([r["avg_throughput"] for r in evaluate(maps, policy, greedy=False)])
+    following = np.mean([r["avg_throughput"] for r in evaluate(maps, scripted="path_following")])
+    # Random maps are open enough that following the shortest path works half as well as a trained policy (1.37
+    # goals per step at 32 agents on random maps 0-1, against 0.07 on mazes 0-1), so the bar is lower there.
+    factor = 2.0 if cfg.task == "lifelong-mazes" else 1.5
+    assert ours > factor * following, (ours, following)
 
 
 def crowd_success(path) -> float:
@@ -78,4 +81,7 @@ def test_checkpoints_are_shipped():
     assert "follower-lite-published" in stems
     # the follower sweep's best seed per core on Follower's observation (Empty's is FollowerLite-ours)
     assert {f"{core}-follower-lifelong-mazes" for core in ("srmt", "rmt", "gru", "empty")} <= stems
-    assert "gru-follower-stage2-lifelong-mazes" in stems  # the best decentralised lifelong policy (README)
+    # the best decentralised lifelong policies (README): GRU's second and third PPO stages on the mazes, and the
+    # third stage trained on further on the random training maps
+    shipped = ("stage2-lifelong-mazes", "stage3-lifelong-mazes", "lifelong-random")
+    assert {f"gru-follower-{name}" for name in shipped} <= stems
