@@ -80,6 +80,12 @@ class TrainConfig:
     minibatches: int = 1
     """minibatches per epoch, each a set of whole environments (all agents, all T steps)"""
     normalize_advantages: bool = True
+    loss: str = "ppo"
+    """PPO's loss and step: ppo (0.5 x value_coef x the squared value error, the ratio clipped to
+    [1 - clip, 1 + clip], Adam eps 1e-5) | sample-factory (as its APPO learner, which the authors trained
+    with: value_coef x the squared value error, the ratio clamped to [0.05, 20] and clipped to
+    [1 / (1 + clip), 1 + clip], every step's learning rate scaled by the rollout's fraction of active
+    agent-steps, Adam eps 1e-6)"""
     log_every: int = 20
     """updates between log lines and log records"""
     checkpoint_every: int = 200
@@ -147,6 +153,7 @@ class TrainConfig:
             "task": TRAIN_TASKS,
             "instances": ("fresh", "fixed"),
             "lr_schedule": ("kl_adaptive", "kl_adaptive_minibatch", "constant", "linear"),
+            "loss": LOSS_FORMS,
             "reward": (*REWARD_NAMES, "follower"),
         }
         for name, valid in choices.items():
@@ -167,6 +174,8 @@ class TrainConfig:
             self.mamba.validate()
         if not self.kickstart >= 0:
             raise ValueError(f"kickstart: must be 0 or more, got {self.kickstart}")
+        if self.loss != "ppo" and self.algo != "ppo":
+            raise ValueError(f"loss: {self.loss} is a form of PPO's loss; algo {self.algo} has its own")
         if self.kickstart and self.algo != "ppo":
             raise ValueError(f"kickstart: adds the expert's cross-entropy to PPO's loss; algo {self.algo} has none")
         if self.kickstart and not self.kickstart_steps:
@@ -222,6 +231,7 @@ def _fast(reward: str) -> TrainConfig:
 
 
 ALGOS = ("ppo", "qplex", "mamba", "imitation")  # PPO with any core, the two external baselines, imitation
+LOSS_FORMS = ("ppo", "sample-factory")  # TrainConfig.loss
 # TrainConfig fields that are dataclasses of flags
 NESTED = {"model": ModelConfig, "qplex": QplexConfig, "mamba": MambaConfig, "imitation": ImitationConfig}
 REWARD_NAMES = ("sparse", "directional", "directional_negative", "moving_negative", "dense")

@@ -38,9 +38,9 @@ from .models.config import ModelConfig, authors_model
 # sample-factory's iteration as the authors ran it (their config: batch_size 16384 is one minibatch,
 # num_batches_per_epoch 16 of them an iteration): 16,384 environments x 2 agents x 8 steps in 16 minibatches
 SF_ITERATION = dict(num_envs=16384, minibatches=16, lr_schedule="kl_adaptive_minibatch")
-# One setting changed on a base regime: regime "<base>+<name>". On authors-net-ours (the ours settings on
-# the authors' network, which learns the sparse Bottleneck where authors-net does not) one paper setting at
-# a time; on authors-net-sf the instances of the authors' trainer.
+# Settings changed on a base regime: regime "<base>+<name>[+<name>...]". On authors-net-ours (the ours
+# settings on the authors' network, which learns the sparse Bottleneck where authors-net does not) one paper
+# setting at a time; on authors-net-sf the instances of the authors' trainer, and then its loss.
 ONE_SETTING = {
     "paper-lr": dict(lr=1.3e-4, lr_max=1e-2),  # (the KL rule and its target are the same in both)
     "paper-batch": dict(num_envs=1024, minibatches=1),  # 16,384 samples, one SGD step an update
@@ -50,12 +50,17 @@ ONE_SETTING = {
     "paper-instances": dict(instances="fixed"),
     # their 16 environments each drew one instance of every map: 16 instances per map in all
     "their-instances": dict(instances="fixed", instances_per_map=16),
+    # the details of sample-factory's APPO loss and step (TrainConfig.loss), and how it initialises the
+    # network (ModelConfig.init; a "model." key changes the model's field)
+    "sf-loss": dict(loss="sample-factory"),
+    "sf-init": {"model.init": "sample-factory"},
 }
 PAPER_SETTINGS = ("paper-lr", "paper-batch", "sf-batch", "paper-advantages", "paper-entropy", "paper-instances")
 # paper-sf+their-instances: the paper regime as the authors' trainer runs it (its iteration and its
 # instances), the one of them that learns the sparse Bottleneck on their network (docs/RESULTS.md)
 ONE_SETTING_REGIMES = (*(f"authors-net-ours+{k}" for k in PAPER_SETTINGS), "authors-net-sf+their-instances",
-                       "paper-sf+their-instances")  # fmt: skip
+                       "paper-sf+their-instances", "authors-net-sf+their-instances+sf-loss+sf-init",
+                       "paper-sf+their-instances+sf-loss+sf-init")  # fmt: skip
 REGIMES = ("ours", "paper", "paper-sf", "authors-net", "authors-net-sf", "authors-net-ours", *ONE_SETTING_REGIMES,
            "crowd", "lifelong", "follower", "follower-kickstart", "imitation", "imitation-follower",
            "imitation-follower-ppo", "imitation-follower-kickstart",
@@ -93,7 +98,7 @@ REGIME_DOCS = {
     "with our own PPO settings; cores srmt, rmt and empty",
     **{
         name: f"{name.partition('+')[0]} with "
-        + ", ".join(f"{k} {v}" for k, v in ONE_SETTING[name.partition("+")[2]].items())
+        + ", ".join(f"{k} {v}" for setting in name.split("+")[1:] for k, v in ONE_SETTING[setting].items())
         for name in ONE_SETTING_REGIMES
     },  # fmt: skip
     "crowd": "the crowd-<reward> presets: corridors with 2, 4, 6 and 8 agents, tested on crowd-test",
@@ -212,7 +217,7 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
         cfg = replace(base, seed=spec.seed, threads=threads, total_steps=steps, model=model)
         every = max(1, round(LIFELONG_EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * cfg.agents * cfg.rollout)))
         return replace(cfg, eval_every=every, stop_when_solved=0)  # no CSR: nothing is ever "solved"
-    regime, _, setting = spec.regime.partition("+")  # a base regime and one setting changed on it
+    regime, *settings = spec.regime.split("+")  # a base regime and the settings changed on it
     if baseline and regime in SF_REGIMES:
         raise ValueError(f"cores: {spec.core} is not PPO; the {spec.regime} regime changes PPO's iteration")
     if baseline:  # one configuration of the baseline; the regime decides the task and the instances
@@ -233,13 +238,20 @@ def regime_config(spec: RunSpec, total_steps: int | None = None, threads: int = 
         cfg = replace(cfg, instances="fixed")
     if regime in SF_REGIMES:
         cfg = replace(cfg, **SF_ITERATION)
-    if setting:
-        cfg = replace(cfg, **ONE_SETTING[setting])
     if regime in ("paper", "paper-sf") and spec.core in TRANSFORMER_CORES:
         cfg = replace(cfg, model=replace(model, attn_mask="causal", memory_grad="detach", reset_memory=False))
+    for setting in settings:
+        cfg = with_setting(cfg, ONE_SETTING[setting])
     per_env = 5 if spec.regime == "crowd" else 2  # agents per environment (crowds: 2, 4, 6, 8 in turn)
     every = max(1, round(EVAL_EVERY_AGENT_STEPS / (cfg.num_envs * per_env * cfg.rollout)))
     return replace(cfg, eval_every=every, stop_when_solved=STOP_WHEN_SOLVED)
+
+
+def with_setting(cfg: TrainConfig, changes: dict) -> TrainConfig:
+    """``cfg`` with a ONE_SETTING entry's fields changed (``model.NAME``: the model's field NAME)."""
+    model = {k.removeprefix("model."): v for k, v in changes.items() if k.startswith("model.")}
+    top = {k: v for k, v in changes.items() if not k.startswith("model.")}
+    return replace(cfg, **top, model=replace(cfg.model, **model))
 
 
 def grid(cores, rewards, seeds, regimes) -> list[RunSpec]:

@@ -191,6 +191,28 @@ def test_the_authors_variant_is_only_what_their_code_runs():
         ActorCritic(ModelConfig(core="rmt", variant="gpt"))
 
 
+@pytest.mark.parametrize("core", ["srmt", "rmt"])
+def test_sample_factory_init_starts_their_network_as_their_trainer_does(core):
+    from srmt.models.config import authors_model
+    from srmt.models.policy import ActorCritic
+
+    torch.manual_seed(0)
+    net = ActorCritic(authors_model(core, init="sample-factory"))
+    block = [m for m in net.core.block.modules() if isinstance(m, torch.nn.Linear)]
+    weights = torch.cat([m.weight.detach().flatten() for m in block])  # transformers' Conv1D layers in theirs
+    assert len(block) == (8 if core == "srmt" else 5) and 0.018 < float(weights.std()) < 0.022
+    assert all(float(m.bias.detach().abs().max()) == 0.0 for m in block)
+    assert 0.8 < float(net.core.pos.std()) < 1.2  # their nn.Embedding positions
+    eye = lambda n: torch.eye(n)  # noqa: E731
+    for layer in (net.actor, net.critic, net.core.memory_head, net.encoder.stem):  # orthogonal, gain 1
+        w = layer.weight.detach().flatten(1)
+        assert torch.allclose(w @ w.T, eye(w.shape[0]), atol=1e-5), layer
+    ours = ActorCritic(authors_model(core))  # the ppo init: a near-uniform policy at the start
+    assert torch.allclose(ours.actor.weight @ ours.actor.weight.T, 1e-4 * eye(5), atol=1e-8)
+    with pytest.raises(ValueError, match="init: unknown value 'xavier'; valid: ppo, sample-factory"):
+        ActorCritic(authors_model(core, init="xavier"))
+
+
 def test_train_all_started_once_per_core_trains_every_run_once(tmp_path):
     """benchmarks/authors/train_all.sh beside itself (one per core): each run is trained and finished by one
     instance only. train.sh and finish.sh are stand-ins that log the run and write its test records."""

@@ -478,6 +478,12 @@ def test_one_paper_setting_regimes_change_that_setting_alone():
     # and on our network in the paper regime's reference mode
     mine = regime_config(RunSpec("paper-sf+their-instances", "sparse", "srmt", 1))
     assert replace(mine, instances_per_map=0) == sf and mine.model.attn_mask == "causal"
+    # then sample-factory's loss and initialisation on either, nothing else changed
+    for base in ("authors-net-sf+their-instances", "paper-sf+their-instances"):
+        cfg = regime_config(RunSpec(f"{base}+sf-loss+sf-init", "sparse", "srmt", 1))
+        without = regime_config(RunSpec(base, "sparse", "srmt", 1))
+        assert (cfg.loss, cfg.model.init) == ("sample-factory", "sample-factory")
+        assert replace(cfg, loss="ppo", model=replace(cfg.model, init="ppo")) == without
 
 
 def test_imitation_follower_regimes_imitate_on_followers_observation_then_fine_tune_the_same_network():

@@ -188,3 +188,52 @@ def test_kl_rule_once_an_update_or_after_every_minibatch(tmp_path, schedule, ste
     trainer = make_run(cfg, tmp_path / "run", progress=False)
     trainer.update_once()
     assert trainer.learner.lr == pytest.approx(1e-3 * 1.5**steps)
+
+
+def test_sample_factory_loss_bounds_the_ratio_and_weighs_the_value_error_fully():
+    from srmt.ppo.loss import ppo_loss
+
+    # three agent-steps: a ratio of 0.82 on a negative advantage (inside [0.8, 1.2], below sample-factory's
+    # 1 / 1.2), a ratio of 100 on a negative advantage (sample-factory bounds it to 20), a masked one
+    log_ratio = torch.tensor([0.82, 100.0, 3.0]).log().reshape(3, 1, 1)
+    zero, two = torch.zeros(3, 1, 1), torch.full((3, 1, 1), 2.0)  # values 2 against returns 0: squared error 4
+    args = dict(entropy=zero, value=two, old_log_prob=zero, old_value=two, advantages=torch.full((3, 1, 1), -1.0),
+                returns=zero, mask=torch.tensor([1.0, 1.0, 0.0]).reshape(3, 1, 1), clip=0.2, value_clip=1.0,
+                value_coef=0.5, entropy_coef=0.0, normalize_advantages=False)  # fmt: skip
+    ours = ppo_loss(log_ratio, **args)
+    theirs = ppo_loss(log_ratio, form="sample-factory", **args)
+    assert float(ours.policy) == pytest.approx((0.82 + 100.0) / 2)
+    assert float(theirs.policy) == pytest.approx((1 / 1.2 + 20.0) / 2)
+    assert float(ours.value) == pytest.approx(0.5 * 4.0) and float(theirs.value) == pytest.approx(4.0)
+    assert float(ours.clip_frac) == 0.5 and float(theirs.clip_frac) == 1.0  # 0.82 is clipped by theirs alone
+    assert float(ours.approx_kl) == pytest.approx(float(theirs.approx_kl))  # the KL reads the true ratio
+
+
+@pytest.mark.parametrize("loss", ["ppo", "sample-factory"])
+def test_sample_factory_loss_scales_each_step_by_the_share_of_active_agent_steps(tmp_path, loss):
+    # The smoke corridor's agent is reset as it reaches its goal, so every agent-step is active: the rollout
+    # is handed on with its first 5 of 16 steps marked as a finished agent's (not acting), as on the Bottleneck.
+    cfg = smoke(tmp_path, epochs=1, minibatches=2, lr=1e-3, lr_schedule="constant", loss=loss, rollout=16)
+    trainer = make_run(cfg, tmp_path / "run", progress=False)
+    learner = trainer.learner
+    collect, step = learner.worker.collect, learner.optimizer.step
+
+    def finished_at_first(*a, **k):
+        r = collect(*a, **k)
+        active = r.active.clone()
+        active[:5] = False
+        return r._replace(active=active)
+
+    lrs = []
+    learner.worker.collect = finished_at_first
+    learner.optimizer.step = lambda *a, **k: lrs.append(learner.optimizer.param_groups[0]["lr"]) or step(*a, **k)
+    trainer.update_once()
+    assert len(lrs) == 2
+    expected = 1e-3 * 11 / 16 if loss == "sample-factory" else 1e-3
+    assert lrs == pytest.approx([expected, expected]) and learner.lr == 1e-3  # the schedule's rate is unscaled
+    assert learner.optimizer.param_groups[0]["eps"] == (1e-6 if loss == "sample-factory" else 1e-5)
+
+
+def test_sample_factory_loss_is_for_ppo_alone(tmp_path):
+    with pytest.raises(ValueError, match="loss: sample-factory is a form of PPO's loss; algo qplex"):
+        replace(preset("qplex-smoke"), loss="sample-factory").validate()

@@ -6,6 +6,7 @@ from dataclasses import dataclass, replace
 
 # the cores by name, here without torch so that a command can refuse an unknown core before importing it
 CORE_NAMES = ("srmt", "rmt", "attention", "gru", "empty")
+INITS = ("ppo", "sample-factory")  # ModelConfig.init
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,11 @@ class ModelConfig:
     token at an episode's first step (the first memory is the current token's output), a history of
     zero vectors that attention reads from the start, and a shared pool of every agent's memory, the
     inactive agents' too; with attn_mask causal and no reset_memory, as their code runs"""
+    init: str = "ppo"
+    """the starting weights: ppo (orthogonal, gain sqrt(2) in hidden layers, 0.01 for the policy head, 1 for the
+    value head; learned positions and memory at std 0.02) | sample-factory (as the authors' trainer
+    initialises their network: orthogonal with gain 1 for every linear and convolution layer and both heads;
+    in the authors variant the GPT-2 block's layers at std 0.02 and the positions at std 1)"""
 
     @property
     def window(self) -> int:

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from .config import ModelConfig
+from .config import INITS, ModelConfig
 from .cores import make_core
 from .encoder import SpatialEncoder
 
@@ -34,6 +34,11 @@ class ActorCritic(nn.Module):
         self._init_weights()
 
     def _init_weights(self) -> None:
+        if self.cfg.init not in INITS:
+            raise ValueError(f"init: unknown value {self.cfg.init!r}; valid: {', '.join(INITS)}")
+        if self.cfg.init == "sample-factory":
+            self._init_as_sample_factory()
+            return
         # Orthogonal init, as in the PPO literature: sqrt(2) for hidden layers, a near-uniform policy
         # (0.01) and unit gain for the value at the start.
         for m in self.modules():
@@ -42,6 +47,25 @@ class ActorCritic(nn.Module):
                 nn.init.zeros_(m.bias)
         nn.init.orthogonal_(self.actor.weight, 0.01)
         nn.init.orthogonal_(self.critic.weight, 1.0)
+
+    def _init_as_sample_factory(self) -> None:
+        # sample-factory's actor-critic sets every nn.Linear and nn.Conv2d orthogonal with gain 1 (its
+        # policy_init_gain), biases 0, and leaves other modules as they start. The authors' GPT-2 block is
+        # made of transformers' Conv1D layers, which that rule passes over (they start normal, std 0.02,
+        # biases 0), and their positions are an nn.Embedding (normal, std 1).
+        core = self.core
+        gpt2 = set()
+        if getattr(core, "authors", False):
+            gpt2 = {id(m) for m in core.block.modules() if isinstance(m, nn.Linear)}
+            nn.init.normal_(core.pos, std=1.0)
+        for m in self.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                if id(m) in gpt2:
+                    nn.init.normal_(m.weight, std=0.02)
+                else:
+                    nn.init.orthogonal_(m.weight, 1.0)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
     def initial_state(self, B: int, N: int, device: torch.device | str = "cpu") -> torch.Tensor:
         return self.core.initial_state(B, N, device)

@@ -30,7 +30,8 @@ class PPO(Learner):
         super().__init__(cfg, env, device, ctx)
         self.all_sum = functools.partial(distributed.all_sum, ctx=ctx)
         self.policy = ActorCritic(cfg.model).to(device)
-        self.optimizer = fused_adam(self.policy.parameters(), lr=cfg.lr, eps=1e-5)
+        eps = 1e-6 if cfg.loss == "sample-factory" else 1e-5  # (sample-factory's default adam_eps)
+        self.optimizer = fused_adam(self.policy.parameters(), lr=cfg.lr, eps=eps)
         self.lr = cfg.lr
         self.sampler = torch.Generator(device=device).manual_seed(cfg.seed)
 
@@ -82,6 +83,9 @@ class PPO(Learner):
         B, first = self.env.B, self.env.env_offset
         mask = r.active.float()
         params = list(self.policy.parameters())
+        # sample-factory scales every step's learning rate by the rollout's share of active agent-steps
+        # (so a rollout mostly of finished agents moves the policy less); the KL rule's rate is unscaled
+        step_scale = float(self.all_sum(mask.sum())) / (mask.shape[0] * self.agents) if cfg.loss != "ppo" else 1.0
         sums: dict[str, float] = {}
         n = 0
         for _ in range(cfg.epochs):
@@ -99,7 +103,7 @@ class PPO(Learner):
                 parts = ppo_loss(
                     logp, ent, value, r.log_prob[:, ids], r.value[:, ids], adv[:, ids], ret[:, ids], mask[:, ids],
                     clip=cfg.clip, value_clip=cfg.value_clip, value_coef=cfg.value_coef,
-                    entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages,
+                    entropy_coef=cfg.entropy_coef, normalize_advantages=cfg.normalize_advantages, form=cfg.loss,
                     all_sum=self.all_sum,
                 )  # fmt: skip
                 total = parts.total
@@ -118,6 +122,9 @@ class PPO(Learner):
                         if id(p) not in critic:
                             p.grad = None  # Adam leaves a parameter without a gradient (and its moments) alone
                 grad_norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                if step_scale != 1.0:
+                    for group in self.optimizer.param_groups:
+                        group["lr"] = self.lr * step_scale
                 self.optimizer.step()
                 if cfg.lr_schedule == "kl_adaptive_minibatch" and not critic_only:
                     # sample-factory's rule: this minibatch's KL to the rollout policy, measured before

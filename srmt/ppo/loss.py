@@ -42,11 +42,13 @@ def ppo_loss(
     value_coef: float,
     entropy_coef: float,
     normalize_advantages: bool,
+    form: str = "ppo",
     all_sum: Callable = _identity,
 ) -> LossParts:
     """All tensors (T, B, N); ``mask`` (float) selects the agents that were active when acting.
     ``all_sum`` sums a tensor over the processes of a distributed run: every mean is then over the
-    union of their minibatches (and each process's parts add up to it)."""
+    union of their minibatches (and each process's parts add up to it). ``form``: ``ppo`` or
+    ``sample-factory`` (TrainConfig.loss: its ratio bounds and its value term's scale)."""
     mean_of = lambda x: masked_mean(x, mask, all_sum)  # noqa: E731
     if normalize_advantages:
         mean = all_sum(masked_mean(advantages, mask, all_sum))
@@ -54,12 +56,18 @@ def ppo_loss(
         advantages = (advantages - mean) / (std + 1e-8)
     log_ratio = log_prob - old_log_prob
     ratio = log_ratio.exp()
-    policy = mean_of(-torch.minimum(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages))
+    if form == "sample-factory":
+        # its learner bounds the ratio to [0.05, 20] before the clip, clips to bounds whose product is 1,
+        # and weighs the squared value error without the customary half
+        scored, low, half = ratio.clamp(0.05, 20.0), 1 / (1 + clip), 1.0
+    else:
+        scored, low, half = ratio, 1 - clip, 0.5
+    policy = mean_of(-torch.minimum(scored * advantages, scored.clamp(low, 1 + clip) * advantages))
     clipped_value = old_value + (value - old_value).clamp(-value_clip, value_clip)
-    value_loss = 0.5 * mean_of(torch.maximum((value - returns) ** 2, (clipped_value - returns) ** 2))
+    value_loss = half * mean_of(torch.maximum((value - returns) ** 2, (clipped_value - returns) ** 2))
     ent = mean_of(entropy)
     with torch.no_grad():
         approx_kl = mean_of((ratio - 1) - log_ratio)
-        clip_frac = mean_of(((ratio - 1).abs() > clip).float())
+        clip_frac = mean_of(((ratio < low) | (ratio > 1 + clip)).float())
     total = policy + value_coef * value_loss - entropy_coef * ent
     return LossParts(total, policy, value_loss, ent, approx_kl, clip_frac)
