@@ -202,13 +202,12 @@ def test_sample_factory_init_starts_their_network_as_their_trainer_does(core):
     weights = torch.cat([m.weight.detach().flatten() for m in block])  # transformers' Conv1D layers in theirs
     assert len(block) == (8 if core == "srmt" else 5) and 0.018 < float(weights.std()) < 0.022
     assert all(float(m.bias.detach().abs().max()) == 0.0 for m in block)
-    assert 0.8 < float(net.core.pos.std()) < 1.2  # their nn.Embedding positions
-    eye = lambda n: torch.eye(n)  # noqa: E731
+    assert 0.8 < float(net.core.pos.detach().std()) < 1.2  # their nn.Embedding positions
     for layer in (net.actor, net.critic, net.core.memory_head, net.encoder.stem):  # orthogonal, gain 1
         w = layer.weight.detach().flatten(1)
-        assert torch.allclose(w @ w.T, eye(w.shape[0]), atol=1e-5), layer
+        assert torch.allclose(w @ w.T, torch.eye(w.shape[0]), atol=1e-5), layer
     ours = ActorCritic(authors_model(core))  # the ppo init: a near-uniform policy at the start
-    assert torch.allclose(ours.actor.weight @ ours.actor.weight.T, 1e-4 * eye(5), atol=1e-8)
+    assert torch.allclose(ours.actor.weight @ ours.actor.weight.T, 1e-4 * torch.eye(5), atol=1e-8)
     with pytest.raises(ValueError, match="init: unknown value 'xavier'; valid: ppo, sample-factory"):
         ActorCritic(authors_model(core, init="xavier"))
 

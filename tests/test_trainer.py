@@ -234,6 +234,6 @@ def test_sample_factory_loss_scales_each_step_by_the_share_of_active_agent_steps
     assert learner.optimizer.param_groups[0]["eps"] == (1e-6 if loss == "sample-factory" else 1e-5)
 
 
-def test_sample_factory_loss_is_for_ppo_alone(tmp_path):
+def test_sample_factory_loss_is_for_ppo_alone():
     with pytest.raises(ValueError, match="loss: sample-factory is a form of PPO's loss; algo qplex"):
         replace(preset("qplex-smoke"), loss="sample-factory").validate()

@@ -85,7 +85,8 @@ class PPO(Learner):
         params = list(self.policy.parameters())
         # sample-factory scales every step's learning rate by the rollout's share of active agent-steps
         # (so a rollout mostly of finished agents moves the policy less); the KL rule's rate is unscaled
-        step_scale = float(self.all_sum(mask.sum())) / (mask.shape[0] * self.agents) if cfg.loss != "ppo" else 1.0
+        sf = cfg.loss == "sample-factory"
+        step_scale = float(self.all_sum(mask.sum())) / (mask.shape[0] * self.agents) if sf else 1.0
         sums: dict[str, float] = {}
         n = 0
         for _ in range(cfg.epochs):
